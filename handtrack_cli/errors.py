@@ -32,6 +32,11 @@ class ConfigError(HandtrackError):
     """An unknown key, a wrong type or an impossible value in the configuration."""
 
 
+class RenderError(HandtrackError):
+    """An OpenGL backend that cannot be used (missing library, platform clash, bad parameters),
+    or a render region or size that makes no sense."""
+
+
 class DeviceError(HandtrackError):
     """A missing camera driver or device."""
 

@@ -21,7 +21,8 @@ def check_format(kind: str, path) -> None:
 
 def write_session(path: Path, frames: int = 3, width: int = 64, height: int = 48, seed: int = 0):
     """A small valid session with random rgb and depth in 400..900 mm (0 holes). Returns the path."""
-    from handtrack_cli.session import Intrinsics, SessionWriter
+    from handtrack_cli.camera import Intrinsics
+    from handtrack_cli.io import SessionWriter
 
     rng = np.random.default_rng(seed)
     k = Intrinsics(fx=width * 0.9, fy=width * 0.9, cx=(width - 1) / 2, cy=(height - 1) / 2)

@@ -10,15 +10,26 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import check_format, write_session
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import check_format, write_session
-from handtrack_cli.cli import cli, main
-from handtrack_cli.evaluate import (
-    curve_area, error_summary, evaluate, frames_per_second, jitter, keypoint_errors, match_frames,
-    max_joint_error, mean_frame_error, status_counts, still_pairs, success_curve, tracked_mask,
+from handtrack_cli.analysis import (
+    curve_area,
+    error_summary,
+    evaluate,
+    frames_per_second,
+    jitter,
+    keypoint_errors,
+    match_frames,
+    max_joint_error,
+    mean_frame_error,
+    status_counts,
+    still_pairs,
+    success_curve,
+    tracked_mask,
 )
+from handtrack_cli.cli import cli, main
 from handtrack_cli.io import PoseRow, PosesWriter, write_ground_truth
 
 STAGES = ("load", "preprocess", "skin", "isolate", "kinematics", "render", "objective", "optimise", "total")

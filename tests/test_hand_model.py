@@ -12,16 +12,42 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from handtrack_cli.bench import benchmark_kinematics
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
 from handtrack_cli.errors import FormatError, HandtrackError
-from handtrack_cli.hand_model import (
-    ADJACENT_FINGER_PAIRS, DIP_PER_PIP, FINGERS, JOINT_NAMES, N_NODES, NAMED_POSES, NODE_NAMES,
-    NODE_PARENTS, POSE_LOWER, POSE_UPPER, HandModel, abduction_differences, benchmark_kinematics,
-    joint_pose_matrix, matrix_to_quaternion, named_pose, parse_pose_vector, project_to_pose_space,
-    quaternion_to_matrix, read_dimensions, rotation_x, rotation_y, rotation_z)
-from handtrack_cli.io import KEYPOINT_NAMES, POSE_NAMES
-from handtrack_cli.primitives import CYLINDER, SPHERE
+from handtrack_cli.model import (
+    CYLINDER,
+    N_NODES,
+    NODE_NAMES,
+    NODE_PARENTS,
+    SPHERE,
+    HandModel,
+    read_dimensions,
+)
+from handtrack_cli.pose import (
+    ADJACENT_FINGER_PAIRS,
+    DIP_PER_PIP,
+    FINGERS,
+    JOINT_NAMES,
+    KEYPOINT_NAMES,
+    NAMED_POSES,
+    POSE_LOWER,
+    POSE_NAMES,
+    POSE_UPPER,
+    abduction_differences,
+    named_pose,
+    parse_pose_vector,
+    project_to_pose_space,
+)
+from handtrack_cli.rotations import (
+    joint_pose_matrix,
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    rotation_x,
+    rotation_y,
+    rotation_z,
+)
 
 KP = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
 PI = {n: i for i, n in enumerate(POSE_NAMES)}

@@ -16,11 +16,21 @@ from hypothesis.extra.numpy import arrays
 
 from handtrack_cli.cli import main
 from handtrack_cli.errors import FormatError
-from handtrack_cli.importers import (NYU_INTRINSICS, NYU_JOINT_NAMES, NYU_KEYPOINT_MAP, decode_nyu_depth,
-                                     depth_to_mm, encode_nyu_depth, load_nyu_joints, nyu_keypoint_indices,
-                                     parse_frame_range, read_depth_units, uvd_to_keypoints)
-from handtrack_cli.io import KEYPOINT_NAMES, read_ground_truth
-from handtrack_cli.session import Session
+from handtrack_cli.io import Session, read_ground_truth
+from handtrack_cli.io.importers import (
+    NYU_INTRINSICS,
+    NYU_JOINT_NAMES,
+    NYU_KEYPOINT_MAP,
+    decode_nyu_depth,
+    depth_to_mm,
+    encode_nyu_depth,
+    load_nyu_joints,
+    nyu_keypoint_indices,
+    parse_frame_range,
+    read_depth_units,
+    uvd_to_keypoints,
+)
+from handtrack_cli.pose import KEYPOINT_NAMES
 
 CHECK = Path(__file__).resolve().parents[1].parent / "shared/tools/check_formats.py"
 W, H = 40, 30

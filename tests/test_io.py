@@ -5,12 +5,18 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from conftest import check_format
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import check_format
 from handtrack_cli.errors import FormatError
-from handtrack_cli.io import (PoseRow, PosesWriter, read_ground_truth, read_poses, write_ground_truth)
+from handtrack_cli.io import (
+    PoseRow,
+    PosesWriter,
+    read_ground_truth,
+    read_poses,
+    write_ground_truth,
+)
 
 ATTRS = {"config": "{}", "skin_model": "{}", "hand_model": "{}", "session": "s"}
 STAGES = ("load", "render")

@@ -14,11 +14,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from handtrack_cli.camera import Intrinsics, Roi
 from handtrack_cli.config import ObjectiveConfig
-from handtrack_cli.hand_model import HandModel, named_pose
-from handtrack_cli.objective import Objective, penalty
-from handtrack_cli.render import DepthRenderer, Roi
-from handtrack_cli.session import Intrinsics
+from handtrack_cli.model import HandModel
+from handtrack_cli.pose import named_pose
+from handtrack_cli.render import DepthRenderer
+from handtrack_cli.track import Objective, penalty
 
 # appendix B: lambda_1 0.006, lambda_2 1, lambda_3 0.5, tau_M1 = tau_M2 = 40 mm, epsilon_1 0.001;
 # tracking range [400, 900] mm

@@ -12,19 +12,25 @@ import cv2
 import h5py
 import numpy as np
 import pytest
-
 from conftest import check_format
+
+from handtrack_cli.analysis import (
+    blend_model,
+    crop_box,
+    depth_difference,
+    depth_image,
+    energy_image,
+    even_size,
+    paint_mask,
+)
+from handtrack_cli.camera import Intrinsics
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
-from handtrack_cli.hand_model import HandModel, named_pose
-from handtrack_cli.io import PoseRow, PosesWriter
-from handtrack_cli.overlay import (
-    blend_model, crop_box, depth_difference, depth_image, energy_image, even_size, paint_mask,
-)
+from handtrack_cli.io import PoseRow, PosesWriter, SessionWriter
+from handtrack_cli.model import HandModel
+from handtrack_cli.observe import SKIN_NON, SKIN_STRONG, SkinModel, colours_of_class
+from handtrack_cli.pose import named_pose
 from handtrack_cli.render import ShadedRenderer
-from handtrack_cli.segment import colours_of_class
-from handtrack_cli.session import Intrinsics, SessionWriter
-from handtrack_cli.skin import SKIN_NON, SKIN_STRONG, SkinModel
 
 W, H = 160, 120
 K = Intrinsics(fx=577.3 / 4, fy=579.4 / 4, cx=(W - 1) / 2, cy=(H - 1) / 2)

@@ -9,12 +9,25 @@ import math
 import numpy as np
 import pytest
 
+from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import ConfigError, InitConfig, PSOConfig, from_dict
-from handtrack_cli.hand_model import ANGLES, POSE_LOWER, POSE_UPPER, HandModel, named_pose, project_to_pose_space
-from handtrack_cli.pso import PSO, Swarm, constriction, disturbance_amplitudes, disturbed_copies
-from handtrack_cli.segment import Observation
-from handtrack_cli.session import Intrinsics
-from handtrack_cli.tracker import cut_forearm
+from handtrack_cli.model import HandModel
+from handtrack_cli.observe import Observation
+from handtrack_cli.pose import (
+    ANGLES,
+    POSE_LOWER,
+    POSE_UPPER,
+    named_pose,
+    project_to_pose_space,
+)
+from handtrack_cli.track import (
+    PSO,
+    Swarm,
+    constriction,
+    cut_forearm,
+    disturbance_amplitudes,
+    disturbed_copies,
+)
 
 MODEL = HandModel.load()
 

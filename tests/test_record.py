@@ -22,10 +22,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from handtrack_cli.camera import Intrinsics
+from handtrack_cli.capture import (
+    CapturedFrame,
+    DeviceLost,
+    Driver,
+    Recorder,
+    depth_units_to_mm,
+    preview_image,
+)
 from handtrack_cli.cli import main
-from handtrack_cli.record import (CapturedFrame, DeviceLost, Driver, Recorder, depth_units_to_mm,
-                                  preview_image)
-from handtrack_cli.session import Intrinsics, Session, parse_session_json
+from handtrack_cli.io import Session, parse_session_json
 
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent

@@ -14,10 +14,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from handtrack_cli import primitives
-from handtrack_cli.render import (BACKGROUND, DepthRenderer, PrimitiveSet, RenderError, Roi, ShadedRenderer,
-                                  render_shaded, select_backend)
-from handtrack_cli.session import Intrinsics
+from handtrack_cli.camera import Intrinsics, Roi
+from handtrack_cli.model import primitives
+from handtrack_cli.render import (
+    BACKGROUND,
+    DepthRenderer,
+    PrimitiveSet,
+    ShadedRenderer,
+    render_shaded,
+)
+from handtrack_cli.render.platforms import RenderError, select_backend
 
 REPO = Path(__file__).resolve().parents[1]
 K = Intrinsics(fx=400.0, fy=410.0, cx=159.5, cy=119.5)
@@ -161,8 +167,8 @@ def run_in_fresh_process(code: str) -> dict:
 def test_shaded_renderer_on_egl():
     out = run_in_fresh_process("""
         import json, numpy as np, trimesh
+        from handtrack_cli.camera import Intrinsics
         from handtrack_cli.render import ShadedRenderer
-        from handtrack_cli.session import Intrinsics
         wall = trimesh.creation.box((3.0, 3.0, 0.02)); pose = np.eye(4); pose[2, 3] = 1.0
         with ShadedRenderer(64, 48, Intrinsics(80, 80, 31.5, 23.5), backend="egl") as r:
             for _ in range(50):
@@ -180,9 +186,10 @@ def test_egl_renderers_share_the_display_and_close_in_either_order(first):
     other rendering, closing both works in either order, and a renderer made afterwards renders again."""
     out = run_in_fresh_process(f"""
         import json, numpy as np, trimesh
-        from handtrack_cli import primitives
-        from handtrack_cli.render import _EGL_DISPLAY_USERS, DepthRenderer, PrimitiveSet, ShadedRenderer
-        from handtrack_cli.session import Intrinsics
+        from handtrack_cli.model import primitives
+        from handtrack_cli.camera import Intrinsics
+        from handtrack_cli.render import DepthRenderer, PrimitiveSet, ShadedRenderer
+        from handtrack_cli.render.platforms.egl import _EGL_DISPLAY_USERS
         k = Intrinsics(80, 80, 31.5, 23.5)
         wall = trimesh.creation.box((3.0, 3.0, 0.02)); pose = np.eye(4); pose[2, 3] = 1.0
         ball = np.diag([0.1, 0.1, 0.1, 1.0]); ball[2, 3] = 0.5
@@ -453,7 +460,7 @@ def test_depth_renderer_bad_input(sphere_renderer):
 
 @pytest.fixture(scope="module")
 def hand():
-    from handtrack_cli.hand_model import HandModel
+    from handtrack_cli.model import HandModel
 
     return HandModel.load()
 
@@ -467,8 +474,8 @@ def gl_program_names(limit: int = 2048) -> int:
 
 def test_real_hand_model_tiles_match_full_frame_and_stay_bounded(hand):
     """2560 hypotheses of the 37-primitive hand: tiles agree with the full frame; RSS and GL programs stay flat."""
-    from handtrack_cli.render import benchmark_hypotheses
-    from handtrack_cli.session import KINECT_V1
+    from handtrack_cli.bench import benchmark_hypotheses
+    from handtrack_cli.camera import KINECT_V1
 
     transforms, keypoints = benchmark_hypotheses(hand, 64, seed=2)
     assert transforms.shape == (64, 37, 4, 4)
@@ -499,9 +506,9 @@ def test_culled_pass_equals_unculled_pass(handedness):
     hypothesis placed behind the camera: that hypothesis draws nothing but
     mixes the signs, so the pass is drawn without culling.
     """
-    from handtrack_cli.hand_model import HandModel
-    from handtrack_cli.render import benchmark_hypotheses
-    from handtrack_cli.session import KINECT_V1
+    from handtrack_cli.bench import benchmark_hypotheses
+    from handtrack_cli.camera import KINECT_V1
+    from handtrack_cli.model import HandModel
 
     model = HandModel.load(handedness=handedness)
     transforms, keypoints = benchmark_hypotheses(model, 16, seed=7)
@@ -523,9 +530,11 @@ def test_spawned_and_forked_workers_render_like_the_parent(hand):
     """A renderer built in the parent renders in 'spawn' workers and in children forked before any GL use."""
     out = run_in_fresh_process("""
         import json, multiprocessing as mp, numpy as np
-        from handtrack_cli.hand_model import HandModel
-        from handtrack_cli.render import DepthRenderer, Roi, RenderError, benchmark_hypotheses
-        from handtrack_cli.session import KINECT_V1
+        from handtrack_cli.bench import benchmark_hypotheses
+        from handtrack_cli.camera import KINECT_V1, Roi
+        from handtrack_cli.errors import RenderError
+        from handtrack_cli.model import HandModel
+        from handtrack_cli.render import DepthRenderer
 
         model = HandModel.load()
         T, kp = benchmark_hypotheses(model, 8, seed=4)
@@ -560,8 +569,8 @@ def test_spawned_and_forked_workers_render_like_the_parent(hand):
 
 def test_depth_renderer_on_egl_matches_osmesa(tmp_path, hand):
     """The EGL backend (llvmpipe here, NVIDIA where a GPU exists) renders the same tiles as OSMesa."""
-    from handtrack_cli.render import benchmark_hypotheses
-    from handtrack_cli.session import KINECT_V1
+    from handtrack_cli.bench import benchmark_hypotheses
+    from handtrack_cli.camera import KINECT_V1
 
     transforms, keypoints = benchmark_hypotheses(hand, 16, seed=6)
     np.save(tmp_path / "t.npy", transforms)
@@ -569,9 +578,10 @@ def test_depth_renderer_on_egl_matches_osmesa(tmp_path, hand):
     np.save(tmp_path / "roi.npy", [roi.u0, roi.v0, roi.u1, roi.v1])
     out = run_in_fresh_process(f"""
         import json, numpy as np
-        from handtrack_cli.hand_model import HandModel
-        from handtrack_cli.render import DepthRenderer, Roi, gl_description
-        from handtrack_cli.session import KINECT_V1
+        from handtrack_cli.bench import gl_description
+        from handtrack_cli.camera import KINECT_V1, Roi
+        from handtrack_cli.model import HandModel
+        from handtrack_cli.render import DepthRenderer
         t = np.load({str(tmp_path / 't.npy')!r}); roi = Roi(*np.load({str(tmp_path / 'roi.npy')!r}))
         with DepthRenderer(HandModel.load(), 640, 480, KINECT_V1, tile=(64, 64), max_tiles=16, backend="egl") as r:
             np.save({str(tmp_path / 'egl.npy')!r}, r.render_tiles(t, roi))

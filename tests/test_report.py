@@ -10,12 +10,12 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import check_format, write_session
+from test_evaluate import base_keypoints, write_poses
+
+from handtrack_cli.analysis import config_rows, stage_order, unattributed_seconds
 from handtrack_cli.cli import cli, main
 from handtrack_cli.io import read_poses, write_ground_truth
-from handtrack_cli.report import config_rows, stage_order, unattributed_seconds
-from test_evaluate import base_keypoints, write_poses
 
 
 class Page(HTMLParser):

@@ -6,11 +6,19 @@ import cv2
 import numpy as np
 import pytest
 
+from handtrack_cli.bench import benchmark_segment
+from handtrack_cli.camera import Intrinsics
 from handtrack_cli.cli import main
 from handtrack_cli.config import SegmentConfig
-from handtrack_cli.segment import Segmenter, benchmark_segment, colours_of_class
-from handtrack_cli.session import Frame, Intrinsics, Session, SessionWriter
-from handtrack_cli.skin import SKIN_NON, SKIN_STRONG, SKIN_WEAK, SkinModel
+from handtrack_cli.io import Frame, Session, SessionWriter
+from handtrack_cli.observe import (
+    SKIN_NON,
+    SKIN_STRONG,
+    SKIN_WEAK,
+    Segmenter,
+    SkinModel,
+    colours_of_class,
+)
 
 H, W = 120, 160
 K = Intrinsics(fx=150.0, fy=150.0, cx=79.5, cy=59.5)

@@ -8,13 +8,13 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import check_format, write_session
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import check_format, write_session
 from handtrack_cli.cli import cli, main
 from handtrack_cli.errors import SessionError
-from handtrack_cli.session import BadFrame, Session, session_stats
+from handtrack_cli.io import BadFrame, Session, session_stats
 
 
 def run(args, capsys):

@@ -8,13 +8,23 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
 from conftest import check_format
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from handtrack_cli.cli import main
 from handtrack_cli.errors import FormatError
-from handtrack_cli.skin import (SKIN_NON, SKIN_STRONG, SKIN_WEAK, SkinModel, hysteresis, model_from_histogram,
-                                probability_for_radius, radius_for_probability, rgb_to_uv)
+from handtrack_cli.observe import (
+    SKIN_NON,
+    SKIN_STRONG,
+    SKIN_WEAK,
+    SkinModel,
+    hysteresis,
+    model_from_histogram,
+    probability_for_radius,
+    radius_for_probability,
+    rgb_to_uv,
+)
 
 UCI = __import__("pathlib").Path(__file__).resolve().parents[1].parent / "shared/data/uci-skin/Skin_NonSkin.txt"
 
@@ -305,7 +315,7 @@ def test_model_from_histogram_is_exact_for_huge_counts():
 
 def test_evaluation_counts_on_a_drawn_image(tmp_path):
     """skin-eval with the default model on one image whose classes and truth are known pixel by pixel."""
-    from handtrack_cli.segment import colours_of_class
+    from handtrack_cli.observe import colours_of_class
 
     model = SkinModel.load()
     strong = colours_of_class(model, SKIN_STRONG)[0]
@@ -325,6 +335,7 @@ def test_evaluation_counts_on_a_drawn_image(tmp_path):
     m = tmp_path / "m.json"
     model.save(m)
     from click.testing import CliRunner
+
     from handtrack_cli.cli import cli
 
     r = CliRunner().invoke(cli, ["skin-eval", str(m), f"pairs:{root}/img,{root}/lab", "--json", "--workers", "1"])

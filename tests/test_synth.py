@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import check_format
-from handtrack_cli import synth
+
+from handtrack_cli.camera import Intrinsics
 from handtrack_cli.cli import cli, main
-from handtrack_cli.hand_model import HandModel
-from handtrack_cli.io import PoseRow, PosesWriter, read_ground_truth
-from handtrack_cli.session import Intrinsics, Session
-from handtrack_cli.skin import SkinModel, rgb_to_uv
+from handtrack_cli.io import PoseRow, PosesWriter, Session, read_ground_truth
+from handtrack_cli.model import HandModel
+from handtrack_cli.observe import SkinModel, rgb_to_uv
+from handtrack_cli import rotations, synth
 
 TIPS = [4, 8, 12, 16, 20]
 DIPS = [3, 7, 11, 15, 19]
@@ -53,20 +53,20 @@ def test_minimum_jerk_starts_and_stops_at_rest():
 
 
 def test_quaternion_helpers_exact():
-    qz90 = synth.quat_from_axis_angle([0, 0, 1], math.pi / 2)
+    qz90 = rotations.quat_from_axis_angle([0, 0, 1], math.pi / 2)
     np.testing.assert_allclose(qz90, [0, 0, math.sqrt(0.5), math.sqrt(0.5)], atol=1e-15)
-    np.testing.assert_allclose(synth.quat_to_matrix(qz90) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
-    half = synth.quat_slerp(np.array([0, 0, 0, 1.0]), qz90, 0.5)
+    np.testing.assert_allclose(rotations.quaternion_to_matrix(qz90) @ [1, 0, 0], [0, 1, 0], atol=1e-15)
+    half = rotations.quat_slerp(np.array([0, 0, 0, 1.0]), qz90, 0.5)
     np.testing.assert_allclose(half, [0, 0, math.sin(math.pi / 8), math.cos(math.pi / 8)], atol=1e-15)
     # the shorter arc: -q is the same rotation
-    np.testing.assert_allclose(synth.quat_slerp(np.array([0, 0, 0, 1.0]), -qz90, 0.5), half, atol=1e-15)
-    np.testing.assert_allclose(synth.quat_multiply(qz90, qz90), [0, 0, 1, 0], atol=1e-15)
+    np.testing.assert_allclose(rotations.quat_slerp(np.array([0, 0, 0, 1.0]), -qz90, 0.5), half, atol=1e-15)
+    np.testing.assert_allclose(rotations.quat_multiply(qz90, qz90), [0, 0, 1, 0], atol=1e-15)
 
 
 def test_rotate_poses_about_a_pivot():
     pose = np.zeros(23)
     pose[3], pose[4:7] = 1.0, (0.1, 0.0, 0.5)
-    out = synth.rotate_poses_about(pose, np.array([0.0, 0.0, 0.5]), synth.quat_from_axis_angle([0, 0, 1], math.pi))
+    out = synth.rotate_poses_about(pose, np.array([0.0, 0.0, 0.5]), rotations.quat_from_axis_angle([0, 0, 1], math.pi))
     np.testing.assert_allclose(out[4:7], [-0.1, 0.0, 0.5], atol=1e-15)
     np.testing.assert_allclose(np.abs(out[:4]), [0, 0, 1, 0], atol=1e-15)
 
@@ -149,7 +149,7 @@ def test_key_poses_reach_their_targets(model, start):
     np.testing.assert_array_equal(two[11:17], start[11:17])  # index and middle as in the open hand
     np.testing.assert_array_equal(two[17:23], fist[17:23])  # ring and little as in the fist
     times, keys = synth.motion_keys("rotate", 3.0, start, model, np.random.default_rng(0))
-    normals = synth.quat_to_matrix(keys[:, :4])[:, :, 2]
+    normals = rotations.quaternion_to_matrix(keys[:, :4])[:, :, 2]
     assert np.abs(normals[:, 2]).min() == pytest.approx(math.cos(math.radians(85)), abs=1e-9)  # edge-on
     with pytest.raises(Exception, match="unknown motion"):
         synth.motion_keys("moonwalk", 1.0, start, model, np.random.default_rng(0))

@@ -19,15 +19,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import REPO, check_format
 
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
 from handtrack_cli.errors import FormatError
 from handtrack_cli.io import PoseRow, PosesWriter, read_ground_truth, read_poses
-from handtrack_cli.objective import Objective
-from handtrack_cli.tracker import STAGES
-
-from conftest import REPO, check_format
+from handtrack_cli.track import STAGES, Objective
 
 FRAMES = 6
 ROW_DATASETS = ("frame_index", "poses", "keypoints", "score", "energy", "status")
@@ -292,8 +290,8 @@ class _InterruptingEnergy:
 
 def test_a_ctrl_c_in_the_middle_of_a_row_leaves_whole_rows(session, full, tmp_path):
     """track_session holds SIGINT back while a row is written: the file stays readable and resumable."""
-    from handtrack_cli.session import Session
-    from handtrack_cli.tracker import Tracker, track_session
+    from handtrack_cli.io import Session
+    from handtrack_cli.track import Tracker, track_session
 
     cfg = Config().override({"tracking.workers": 1})
     s = Session(session)

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import click
 
-from .. import benchmarks
-from ..render import BACKENDS, benchmark_render
+from ..bench import suites as benchmarks
+from ..bench.stages import benchmark_render
+from ..render.platforms import BACKENDS
 from ._common import build_config, config_option, echo, emit_json, parse_size, progress
 
 markdown_option = click.option("--markdown", "markdown", type=click.Path(dir_okay=False, path_type=Path),
@@ -86,7 +87,7 @@ def bench_render(gl, tile, passes, as_json, config_path, markdown=None):
 @markdown_option
 def bench_kinematics(particles, as_json, markdown):
     """Batched forward kinematics: ms per call of HandModel.forward for P poses (target P=64: < 2 ms)."""
-    from ..hand_model import benchmark_kinematics
+    from ..bench.stages import benchmark_kinematics
 
     rows = [benchmark_kinematics(P=p) for p in particles]
     if as_json:
@@ -107,7 +108,7 @@ def bench_kinematics(particles, as_json, markdown):
 @markdown_option
 def bench_segment(repeats, as_json, markdown):
     """Hand detection and isolation: ms per 640x480 frame (target <= 10 ms)."""
-    from ..segment import benchmark_segment
+    from ..bench.stages import benchmark_segment
 
     r = benchmark_segment(repeats=repeats)
     if as_json:
@@ -124,7 +125,7 @@ def bench_segment(repeats, as_json, markdown):
 
 
 def _machine_line() -> str:
-    from ..render import machine_description
+    from ..bench.stages import machine_description
 
     m = machine_description()
     return f"Machine: {m['cpu']}, {m['cores']} cores, {m['system']}, Python {m['python']}.\n\n"

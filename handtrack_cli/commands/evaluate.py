@@ -6,10 +6,11 @@ from pathlib import Path
 
 import click
 
+from ..analysis.evaluate import STILL_MM, Evaluation, evaluate, plot_success_curve
 from ..errors import FormatError, HandtrackError
-from ..evaluate import STILL_MM, Evaluation, evaluate, plot_success_curve
-from ..io import GroundTruth, Poses, read_ground_truth, read_poses
-from ..session import Session
+from ..io.poses import Poses, read_poses
+from ..io.session import Session
+from ..io.truth import GroundTruth, read_ground_truth
 from ._common import echo, emit_json
 
 

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from ..importers import import_images, import_nyu, parse_intrinsics
+from ..io.importers.images import import_images, parse_intrinsics
+from ..io.importers.nyu import import_nyu
 from ._common import echo, progress
 
 _src = click.argument("src", type=click.Path(path_type=Path))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from ..session import Session, session_stats
+from ..io.session import Session, session_stats
 from ._common import emit_json, progress
 
 

@@ -10,9 +10,18 @@ import click
 import numpy as np
 
 from ..errors import HandtrackError
-from ..hand_model import (DIP_PER_PIP, FINGERS, NAMED_POSES, POSE_UNITS, HandModel, named_pose,
-                          parse_pose_vector, project_to_pose_space)
-from ..io import KEYPOINT_NAMES, POSE_NAMES
+from ..model.hand import HandModel
+from ..pose import (
+    DIP_PER_PIP,
+    FINGERS,
+    KEYPOINT_NAMES,
+    NAMED_POSES,
+    POSE_NAMES,
+    POSE_UNITS,
+    named_pose,
+    parse_pose_vector,
+    project_to_pose_space,
+)
 from ._common import build_config, config_option, echo, emit_json
 
 MESH_FORMATS = {".ply": "ply", ".obj": "obj", ".glb": "glb", ".stl": "stl"}

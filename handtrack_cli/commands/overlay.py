@@ -6,10 +6,10 @@ from pathlib import Path
 
 import click
 
+from ..analysis.overlay import OverlayOptions, render_overlay
 from ..errors import HandtrackError
-from ..io import read_poses
-from ..overlay import OverlayOptions, render_overlay
-from ..session import Session
+from ..io.poses import read_poses
+from ..io.session import Session
 from ._common import echo, progress
 
 

@@ -13,9 +13,15 @@ from pathlib import Path
 
 import click
 
+from ..capture.drivers import (
+    DEVICES,
+    load_driver_factory,
+    open_driver,
+    parse_driver_options,
+)
+from ..capture.preview import Preview
+from ..capture.recorder import STOP_DEVICE_LOST, STOP_DISK, Recorder
 from ..errors import DeviceError, SessionError
-from ..record import (DEVICES, STOP_DEVICE_LOST, STOP_DISK, Preview, Recorder, load_driver_factory,
-                      open_driver, parse_driver_options)
 from ._common import echo, progress
 
 

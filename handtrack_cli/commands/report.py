@@ -6,10 +6,11 @@ from pathlib import Path
 
 import click
 
+from ..analysis.report import build_report
 from ..errors import HandtrackError
-from ..io import Poses, read_ground_truth, read_poses
-from ..report import build_report
-from ..session import Session
+from ..io.poses import Poses, read_poses
+from ..io.session import Session
+from ..io.truth import read_ground_truth
 from ._common import echo
 from .evaluate import evaluate_files
 

@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 
 from ..errors import HandtrackError
-from ..segment import Observation, Segmenter
-from ..session import BadFrame, Session
-from ..skin import SkinModel
+from ..io.session import BadFrame, Session
+from ..observe.segment import Observation, Segmenter
+from ..observe.skin_model import SkinModel
 from ._common import build_config, config_option, echo, progress
 
 SHEET_FRAMES = 8

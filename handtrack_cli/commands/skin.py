@@ -8,7 +8,9 @@ from pathlib import Path
 import click
 
 from ..errors import HandtrackError
-from ..skin import SkinModel, evaluate, open_dataset, plot_histogram, probability_for_radius, train
+from ..observe.skin_data import open_dataset
+from ..observe.skin_model import SkinModel, probability_for_radius
+from ..observe.skin_train import evaluate, plot_histogram, train
 from ._common import build_config, config_option, echo, emit_json, progress
 
 MAX_SKIPPED_SHOWN = 20

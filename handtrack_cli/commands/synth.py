@@ -6,7 +6,9 @@ from pathlib import Path
 
 import click
 
-from ..synth import MOTIONS, NOISE_MODELS, synthesize
+from ..synth.motion import MOTIONS
+from ..synth.noise import NOISE_MODELS
+from ..synth.writer import synthesize
 from ._common import build_config, config_option, echo, parse_size, progress
 
 

@@ -14,10 +14,10 @@ from tqdm import tqdm
 
 from ..config import BUDGETS, Config, from_dict
 from ..errors import ConfigError, HandtrackError
-from ..io import PosesWriter, read_poses
-from ..session import Session
-from ..skin import SkinModel
-from ..tracker import STAGES, Tracker, track_session
+from ..io.poses import PosesWriter, read_poses
+from ..io.session import Session
+from ..observe.skin_model import SkinModel
+from ..track.tracker import STAGES, Tracker, track_session
 from ._common import build_config, config_option, echo, progress
 
 

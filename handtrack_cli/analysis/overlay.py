@@ -34,10 +34,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .config import Config, from_dict
-from .errors import ConfigError, FormatError, HandtrackError
-from .io import STATUS_NAMES, Poses
-from .session import BadFrame, Frame, Intrinsics, Session
+from ..camera import Intrinsics
+from ..config import Config, from_dict
+from ..errors import ConfigError, FormatError, HandtrackError
+from ..io.poses import STATUS_NAMES, Poses
+from ..io.session import BadFrame, Frame, Session
 
 log = logging.getLogger("handtrack")
 
@@ -283,7 +284,7 @@ def run_config(poses: Poses, path: Path) -> Config:
 
 def run_skin_model(poses: Poses, cfg: Config, path: Path):
     """The skin model a run used: its ``skin_model`` attribute (formats.md 4 JSON), else ``cfg.skin.model``."""
-    from .skin import SkinModel
+    from ..observe.skin_model import SkinModel
 
     text = poses.attrs.get("skin_model", "")
     if text:
@@ -306,8 +307,8 @@ class OverlayComposer:
 
     def __init__(self, model, cfg: Config, intrinsics: Intrinsics, size: tuple[int, int], skin_model,
                  options: OverlayOptions = OverlayOptions(), swarm_particles: int = 0):
-        from .render import ShadedRenderer
-        from .segment import Segmenter
+        from ..observe.segment import Segmenter
+        from ..render.shaded import ShadedRenderer
 
         self.model, self.cfg, self.intrinsics, self.options = model, cfg, intrinsics, options
         self.width, self.height = size
@@ -318,7 +319,7 @@ class OverlayComposer:
         # the energy map compares D_O with the depth the objective sees: the tracker's own depth renderer
         self.depth_renderer = None
         if options.energy:
-            from .render import DepthRenderer
+            from ..render.depth import DepthRenderer
 
             self.depth_renderer = DepthRenderer(model, self.width, self.height, intrinsics, max_tiles=1,
                                                 backend=cfg.render.backend, z_near=cfg.render.z_near_m,
@@ -441,7 +442,7 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
     frame is also saved as ``png_dir/NNNNNN.png`` (lossless). ``backend``
     overrides the run's ``render.backend`` ('osmesa' or 'egl').
     """
-    from .hand_model import HandModel
+    from ..model.hand import HandModel
 
     n = len(session)
     end = n if end is None else end

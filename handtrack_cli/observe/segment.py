@@ -25,9 +25,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .config import SegmentConfig
-from .session import Frame, Intrinsics, KINECT_V1
-from .skin import SKIN_STRONG, SKIN_WEAK, SkinModel, skin_components
+from ..camera import KINECT_V1, Intrinsics
+from ..config import SegmentConfig
+from ..io.session import Frame
+from .components import skin_components
+from .skin_model import SKIN_STRONG, SKIN_WEAK, SkinModel
 
 _AREA, _LEFT, _TOP, _WIDTH, _HEIGHT = (cv2.CC_STAT_AREA, cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
                                        cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
@@ -209,25 +211,3 @@ def synthetic_frame(model: SkinModel | None = None, width: int = 640, height: in
     depth[rng.random((height, width)) < 0.05] = 0
     k = Intrinsics(KINECT_V1.fx * s, KINECT_V1.fy * s, (width - 1) / 2, (height - 1) / 2)
     return Frame(0, np.ascontiguousarray(rgb), depth), k
-
-
-def benchmark_segment(repeats: int = 30, width: int = 640, height: int = 480,
-                      cfg: SegmentConfig | None = None) -> dict:
-    """Milliseconds per frame of :meth:`Segmenter.observe` on :func:`synthetic_frame` (median of
-    ``repeats`` runs), overall and per stage."""
-    seg = Segmenter(SkinModel.load(), cfg or SegmentConfig())
-    frame, k = synthetic_frame(seg.skin_model, width, height)
-    seg.observe(frame, k)  # warm-up (LUT, OpenCV buffers)
-    totals, stages = [], {"preprocess": [], "skin": [], "isolate": []}
-    prev = None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        obs = seg.observe(frame, k, prev)
-        totals.append(time.perf_counter() - t)
-        prev = obs.centroid_m
-        for name in stages:
-            stages[name].append(obs.timing[name])
-    result = {"width": width, "height": height, "repeats": repeats,
-              "frame_ms": 1000.0 * float(np.median(totals))}
-    result.update({f"{name}_ms": 1000.0 * float(np.median(v)) for name, v in stages.items()})
-    return result

@@ -28,15 +28,25 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import Config
-from .hand_model import HandModel, named_pose, project_to_pose_space
-from .io import STATUS_BAD_FRAME, STATUS_NO_HAND, STATUS_REINITIALISED, STATUS_TRACKED, PoseRow, PosesWriter
+from ..camera import Intrinsics, Roi
+from ..config import Config
+from ..io.poses import (
+    STATUS_BAD_FRAME,
+    STATUS_NO_HAND,
+    STATUS_REINITIALISED,
+    STATUS_TRACKED,
+    PoseRow,
+    PosesWriter,
+)
+from ..io.session import BadFrame, Frame, Session
+from ..model.hand import HandModel
+from ..observe.segment import Observation, Segmenter
+from ..observe.skin_model import SkinModel
+from ..pose import named_pose, project_to_pose_space
+from ..render.depth import DepthRenderer
+from ..render.platforms import RenderError
 from .objective import Objective, TiledObservation, penalty
 from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
-from .render import DepthRenderer, RenderError, Roi
-from .segment import Observation, Segmenter
-from .session import BadFrame, Frame, Intrinsics, Session
-from .skin import SkinModel
 
 STAGES = ("load", "preprocess", "skin", "isolate", "kinematics", "render", "objective", "optimise", "total")
 
@@ -435,4 +445,3 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
         if own:
             tracker.close()
     return results
-

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import ObjectiveConfig
-from .hand_model import abduction_differences
-from .render import Roi
+from ..camera import Roi
+from ..config import ObjectiveConfig
+from ..pose import abduction_differences
 
 
 @dataclass(frozen=True)

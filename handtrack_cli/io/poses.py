@@ -18,33 +18,16 @@ from typing import Iterable
 import h5py
 import numpy as np
 
-from . import __version__
-from .errors import FormatError
+from .. import __version__
+from ..errors import FormatError
+from ..pose import KEYPOINT_NAMES, POSE_NAMES
+from .hdf5 import _check_names, _open_h5, _str
 from .session import utc_now
-
-POSE_NAMES = (
-    "qx", "qy", "qz", "qw", "tx", "ty", "tz",
-    "thumb_cmc_aa", "thumb_cmc_fe", "thumb_mcp_fe", "thumb_ip_fe",
-    "index_mcp_aa", "index_mcp_fe", "index_pip_fe",
-    "middle_mcp_aa", "middle_mcp_fe", "middle_pip_fe",
-    "ring_mcp_aa", "ring_mcp_fe", "ring_pip_fe",
-    "little_mcp_aa", "little_mcp_fe", "little_pip_fe",
-)
-KEYPOINT_NAMES = (
-    "wrist",
-    "thumb_cmc", "thumb_mcp", "thumb_ip", "thumb_tip",
-    "index_mcp", "index_pip", "index_dip", "index_tip",
-    "middle_mcp", "middle_pip", "middle_dip", "middle_tip",
-    "ring_mcp", "ring_pip", "ring_dip", "ring_tip",
-    "little_mcp", "little_pip", "little_dip", "little_tip",
-)
-FINGERTIPS = (4, 8, 12, 16, 20)
 
 STATUS_TRACKED, STATUS_NO_HAND, STATUS_REINITIALISED, STATUS_BAD_FRAME = 0, 1, 2, 3
 STATUS_NAMES = {0: "tracked", 1: "no hand", 2: "re-initialised", 3: "bad frame"}
 
 POSES_FORMAT = "handtrack-poses"
-TRUTH_FORMAT = "handtrack-ground-truth"
 
 _ROW_DATASETS = {
     "frame_index": (np.int32, ()),
@@ -209,25 +192,6 @@ class Poses:
         return json.loads(self.attrs.get("config", "{}"))
 
 
-def _str(value) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
-
-
-def _open_h5(path: Path) -> h5py.File:
-    if not path.exists():
-        raise FormatError("no such file", path)
-    try:
-        return h5py.File(path, "r", locking=False)
-    except OSError as e:
-        raise FormatError(f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).split(';')[0]})",
-                          path) from None
-
-
-def _check_names(f: h5py.File, path: Path, key: str, want: tuple[str, ...]) -> None:
-    if key in f.attrs and [_str(v) for v in f.attrs[key]] != list(want):
-        raise FormatError(f"attribute {key} differs from the contract's order", path)
-
-
 def read_poses(path: str | Path) -> Poses:
     """Read and validate ``poses.h5``."""
     path = Path(path)
@@ -267,56 +231,3 @@ def read_poses(path: str | Path) -> Poses:
                 raise FormatError(f"swarm datasets have shapes {swarm_h.shape} and {swarm_s.shape}", path)
     return Poses(data["frame_index"], data["poses"], data["keypoints"], data["score"], data["energy"],
                  data["status"], timing, attrs, swarm_h, swarm_s)
-
-
-@dataclass
-class GroundTruth:
-    """The contents of ``ground_truth.h5``."""
-
-    frame_index: np.ndarray  # (N,) int
-    keypoints: np.ndarray  # (N, 21, 3) metres, NaN where unknown
-    poses: np.ndarray | None  # (N, 23) or None
-    source: str
-
-
-def write_ground_truth(path: str | Path, frame_index: np.ndarray, keypoints: np.ndarray,
-                       poses: np.ndarray | None = None, source: str = "") -> None:
-    """Write ``ground_truth.h5``: keypoints (N, 21, 3) m, optional poses (N, 23)."""
-    frame_index = np.asarray(frame_index, dtype=np.int32)
-    keypoints = np.asarray(keypoints, dtype=np.float32)
-    if keypoints.shape != (len(frame_index), 21, 3):
-        raise ValueError(f"keypoints must be ({len(frame_index)}, 21, 3), got {keypoints.shape}")
-    with h5py.File(path, "w") as f:
-        f.create_dataset("frame_index", data=frame_index)
-        f.create_dataset("keypoints", data=keypoints)
-        if poses is not None:
-            f.create_dataset("poses", data=np.asarray(poses, dtype=np.float32).reshape(len(frame_index), 23))
-        f.attrs["format"] = TRUTH_FORMAT
-        f.attrs["version"] = 1
-        f.attrs["keypoint_names"] = list(KEYPOINT_NAMES)
-        f.attrs["source"] = source
-
-
-def read_ground_truth(path: str | Path) -> GroundTruth:
-    """Read and validate ``ground_truth.h5``."""
-    path = Path(path)
-    with _open_h5(path) as f:
-        if _str(f.attrs.get("format", "")) != TRUTH_FORMAT:
-            raise FormatError(f"attribute format is {f.attrs.get('format')!r}, want {TRUTH_FORMAT!r}", path)
-        if int(f.attrs.get("version", -1)) != 1:
-            raise FormatError(f"unsupported version {f.attrs.get('version')!r}", path)
-        for name in ("frame_index", "keypoints"):
-            if name not in f or not isinstance(f[name], h5py.Dataset):
-                raise FormatError(f"missing dataset {name!r}", path)
-        idx = f["frame_index"][()].astype(np.int64)
-        kp = f["keypoints"][()].astype(np.float64)
-        if idx.ndim != 1 or kp.shape != (len(idx), 21, 3):
-            raise FormatError(f"keypoints has shape {kp.shape}, want ({len(idx)}, 21, 3)", path)
-        poses = None
-        if "poses" in f:
-            poses = f["poses"][()].astype(np.float64)
-            if poses.shape != (len(idx), 23):
-                raise FormatError(f"poses has shape {poses.shape}, want ({len(idx)}, 23)", path)
-        _check_names(f, path, "keypoint_names", KEYPOINT_NAMES)
-        source = _str(f.attrs.get("source", ""))
-    return GroundTruth(idx, kp, poses, source)

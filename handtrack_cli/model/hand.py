@@ -64,48 +64,28 @@ from __future__ import annotations
 
 import math
 import numbers
-import time
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 import trimesh
 
-from .errors import FormatError, HandtrackError, read_user_file
-from .io import KEYPOINT_NAMES, POSE_NAMES
+from ..errors import FormatError, HandtrackError
+from ..pose import DIP_PER_PIP, FINGERS, KEYPOINT_NAMES, N_POSE, POSE_LOWER, POSE_UPPER
+from ..rotations import (
+    joint_pose_matrix,
+    quaternion_to_matrix,
+    rotation_x,
+    rotation_y,
+    rotation_z,
+)
+from .dimensions import HAND_FORMAT, read_dimensions
 from .primitives import CYLINDER, KIND_NAMES, SPHERE, primitive_mesh
 
-FINGERS = ("thumb", "index", "middle", "ring", "little")
-HAND_FORMAT = "handtrack-hand"
-DEFAULT_MODEL = "hand_right.toml"
-
-N_POSE = 23
 N_PRIMITIVES = 37
 N_NODES = 38
 N_JOINTS = 16
-ANGLES = slice(7, 23)
-
-# --- static limits, thesis table 2.1 (degrees) --------------------------------------------------
-_LIMITS_DEG = {
-    "thumb_cmc_aa": (-15.0, 15.0), "thumb_cmc_fe": (0.0, 90.0),
-    "thumb_mcp_fe": (0.0, 110.0), "thumb_ip_fe": (0.0, 90.0),
-    **{f"{f}_{j}": lim for f in FINGERS[1:]
-       for j, lim in (("mcp_aa", (-15.0, 15.0)), ("mcp_fe", (0.0, 90.0)), ("pip_fe", (0.0, 110.0)))},
-}
-DIP_PER_PIP = 2.0 / 3.0  # eq. 3.15
-POSE_LOWER = np.array([-1.0] * 4 + [-np.inf] * 3 + [math.radians(_LIMITS_DEG[n][0]) for n in POSE_NAMES[7:]])
-POSE_UPPER = np.array([1.0] * 4 + [np.inf] * 3 + [math.radians(_LIMITS_DEG[n][1]) for n in POSE_NAMES[7:]])
-POSE_UNITS = ("",) * 4 + ("m",) * 3 + ("rad",) * 16
-
-# Pose indices of the MCP AA angles of adjacent fingers, (radial finger, ulnar finger): the
-# three pairs Q of eq. 3.32 (index-middle, middle-ring, ring-little).
-ADJACENT_FINGER_PAIRS = ((11, 14), (14, 17), (17, 20))
-
-# --- the 16 articulated joints, in keypoint order without the tips --------------------------------
-JOINT_NAMES = tuple(n for n in KEYPOINT_NAMES if not n.endswith("_tip"))
 # tree levels below the wrist: (joint indices, one per finger thumb..little)
 _LEVELS = ((1, 4, 7, 10, 13), (2, 5, 8, 11, 14), (3, 6, 9, 12, 15))
 _L1_AA = np.array([7, 11, 14, 17, 20])  # CMC / MCP AA
@@ -152,85 +132,6 @@ NODE_PARENTS = _node_parents()
 MIRROR_X = np.diag([-1.0, 1.0, 1.0, 1.0])
 
 
-# --- rotations (eq. 3.19) ------------------------------------------------------------------------
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of quaternions (..., 4) ``qx qy qz qw`` (scalar last).
-
-    The quaternion is normalised first; a zero quaternion is the identity.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    q = np.where(n > 1e-12, q / np.where(n > 1e-12, n, 1.0), np.array([0.0, 0.0, 0.0, 1.0]))
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
-    r = np.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-                  2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-                  2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], axis=-1)
-    return r.reshape(q.shape[:-1] + (3, 3))
-
-
-def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """Quaternions (..., 4) ``qx qy qz qw`` with qw >= 0 of rotation matrices (..., 3, 3)."""
-    r = np.asarray(r, dtype=np.float64)
-    m = r.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    cand = np.stack([  # 4 q_i^2 for i = w, x, y, z; use the largest for stability
-        1 + tr, 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
-        1 - m[:, 0, 0] + m[:, 1, 1] - m[:, 2, 2], 1 - m[:, 0, 0] - m[:, 1, 1] + m[:, 2, 2]], axis=1)
-    k = np.argmax(cand, axis=1)
-    s = np.sqrt(np.maximum(cand[np.arange(len(m)), k], 1e-300)) * 2  # 4 |q_k|
-    w = np.choose(k, [s / 4, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 1, 0] - m[:, 0, 1]) / s])
-    x = np.choose(k, [(m[:, 2, 1] - m[:, 1, 2]) / s, s / 4, (m[:, 0, 1] + m[:, 1, 0]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s])
-    y = np.choose(k, [(m[:, 0, 2] - m[:, 2, 0]) / s, (m[:, 0, 1] + m[:, 1, 0]) / s, s / 4, (m[:, 1, 2] + m[:, 2, 1]) / s])
-    z = np.choose(k, [(m[:, 1, 0] - m[:, 0, 1]) / s, (m[:, 0, 2] + m[:, 2, 0]) / s, (m[:, 1, 2] + m[:, 2, 1]) / s, s / 4])
-    q = np.stack([x, y, z, w], axis=1)
-    q *= np.where(q[:, 3:4] < 0, -1.0, 1.0)
-    return q.reshape(r.shape[:-2] + (4,))
-
-
-def rotation_x(theta: np.ndarray) -> np.ndarray:
-    """R_X(theta) of eq. 3.19 as homogeneous matrices (..., 4, 4); theta in radians."""
-    c, s = np.cos(theta), np.sin(theta)
-    m = np.zeros(np.shape(theta) + (4, 4))
-    m[..., 0, 0] = 1.0
-    m[..., 1, 1], m[..., 1, 2], m[..., 2, 1], m[..., 2, 2] = c, -s, s, c
-    m[..., 3, 3] = 1.0
-    return m
-
-
-def rotation_y(theta: np.ndarray) -> np.ndarray:
-    """R_Y(theta) as homogeneous matrices (..., 4, 4).
-
-    The standard right-handed rotation [[c, 0, s], [0, 1, 0], [-s, 0, c]]; the
-    R_Y printed in eq. 3.19 (with -sin and sin on the diagonal) is a typo.
-    """
-    c, s = np.cos(theta), np.sin(theta)
-    m = np.zeros(np.shape(theta) + (4, 4))
-    m[..., 0, 0], m[..., 0, 2], m[..., 2, 0], m[..., 2, 2] = c, s, -s, c
-    m[..., 1, 1] = m[..., 3, 3] = 1.0
-    return m
-
-
-def rotation_z(theta: np.ndarray) -> np.ndarray:
-    """R_Z(theta) of eq. 3.19 as homogeneous matrices (..., 4, 4); theta in radians."""
-    c, s = np.cos(theta), np.sin(theta)
-    m = np.zeros(np.shape(theta) + (4, 4))
-    m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1] = c, -s, s, c
-    m[..., 2, 2] = m[..., 3, 3] = 1.0
-    return m
-
-
-def joint_pose_matrix(aa: np.ndarray, fe: np.ndarray) -> np.ndarray:
-    """The pose matrix P = R_Z(aa) R_X(fe) of eq. 3.18, (..., 4, 4), in closed form."""
-    ca, sa, cf, sf = np.cos(aa), np.sin(aa), np.cos(fe), np.sin(fe)
-    m = np.zeros(np.shape(aa) + (4, 4))
-    m[..., 0, 0], m[..., 0, 1], m[..., 0, 2] = ca, -sa * cf, sa * sf
-    m[..., 1, 0], m[..., 1, 1], m[..., 1, 2] = sa, ca * cf, -ca * sf
-    m[..., 2, 1], m[..., 2, 2] = sf, cf
-    m[..., 3, 3] = 1.0
-    return m
-
-
 def _translation(x: float, y: float, z: float) -> np.ndarray:
     m = np.eye(4)
     m[:3, 3] = (x, y, z)
@@ -248,175 +149,6 @@ def _cone_along_minus_y(y0: float, length: float, rx: float, rz: float) -> np.nd
     """Maps the unit cylinder (axis +z, base radius 1 at z = 0) onto the segment from
     (0, y0, 0) to (0, y0 - length, 0): local x -> x * rx, local y -> z * rz, local z -> -y * length."""
     return np.array([[rx, 0.0, 0.0, 0.0], [0.0, 0.0, -length, y0], [0.0, rz, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
-
-
-# --- pose-space helpers --------------------------------------------------------------------------
-def project_to_pose_space(poses: np.ndarray, model: "HandModel | None" = None) -> np.ndarray:
-    """The nearest valid pose of each row: angles clamped to their limits (table 2.1), the
-    quaternion normalised (a zero quaternion becomes the identity ``0 0 0 1``).
-
-    ``poses`` (P, 23) or (23,) -> same shape, float64; the input is not modified. Position is
-    left as it is. ``model`` supplies the bounds (``model.lower``/``upper``); None = table 2.1.
-    """
-    p = np.array(poses, dtype=np.float64, copy=True)
-    lower = POSE_LOWER if model is None else model.lower
-    upper = POSE_UPPER if model is None else model.upper
-    p[..., ANGLES] = np.clip(p[..., ANGLES], lower[ANGLES], upper[ANGLES])
-    q = p[..., :4]
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    ok = n > 1e-12
-    p[..., :4] = np.where(ok, q / np.where(ok, n, 1.0), np.array([0.0, 0.0, 0.0, 1.0]))
-    return p
-
-
-def abduction_differences(poses: np.ndarray) -> np.ndarray:
-    """Theta(p, h) of eq. 3.32 for the three adjacent finger pairs, radians.
-
-    ``poses`` (P, 23) -> (P, 3): AA(radial finger) - AA(ulnar finger) for index-middle,
-    middle-ring and ring-little; negative values are crossed fingers (F3 = -sum(min(Theta, 0))).
-    """
-    p = np.asarray(poses, dtype=np.float64)
-    return np.stack([p[..., a] - p[..., b] for a, b in ADJACENT_FINGER_PAIRS], axis=-1)
-
-
-# --- named poses ---------------------------------------------------------------------------------
-# Joint angles in degrees, in pose-vector order (thumb CMC AA, CMC FE, MCP FE, IP FE, then
-# MCP AA, MCP FE, PIP FE of index, middle, ring, little) and a hand orientation (axis, degrees)
-# applied in the camera frame. Positions: DEFAULT_POSITION_M unless given.
-_NAMED_ANGLES_DEG: dict[str, tuple[tuple[float, ...], tuple[tuple[float, float, float], float]]] = {
-    # fig. 3.10 / B.1: palm to the camera, fingers extended and slightly spread
-    "open-palm": ((5, 0, 0, 0, 8, 0, 0, 1, 0, 0, -5, 0, 0, -10, 0, 0), ((0, 0, 1), 0.0)),
-    # thumb tip resting on the middle phalanges of the index and middle fingers
-    "fist": ((10, 12, 35, 80, 0, 88, 105, 0, 90, 105, -3, 90, 105, -8, 88, 105), ((0, 0, 1), 0.0)),
-    # index extended, thumb tip on the middle and ring fingers
-    "point": ((6, 20, 42, 81, 3, 0, 0, 0, 90, 105, -3, 90, 105, -8, 88, 105), ((0, 0, 1), 0.0)),
-    # thumb and index fingertips touching (17 mm between the tip keypoints = the two tip radii),
-    # the other fingers nearly extended
-    "pinch": ((4.4, 24.5, 28.7, 22.4, 0, 48.4, 46.4, 0, 10, 10, -3, 10, 10, -8, 10, 10), ((0, 0, 1), 0.0)),
-    "spread": ((15, 0, 0, 0, 15, 0, 0, 2, 0, 0, -12, 0, 0, -15, 0, 0), ((0, 0, 1), 0.0)),
-    # fist with the thumb extended, the hand turned 40 deg about the optical axis so the thumb
-    # points up in the image
-    "thumbs-up": ((-5, 0, 0, 0, 0, 88, 105, 0, 90, 105, -3, 90, 105, -8, 88, 105), ((0, 0, 1), -40.0)),
-}
-NAMED_POSES = tuple(_NAMED_ANGLES_DEG)
-DEFAULT_POSITION_M = (0.0, 0.09, 0.5)  # the wrist; the hand's centre is then near the optical axis
-
-
-def _axis_angle_quaternion(axis: Sequence[float], degrees: float) -> np.ndarray:
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    h = math.radians(degrees) / 2
-    return np.array([*(a * math.sin(h)), math.cos(h)])
-
-
-def named_pose(name: str, position_m: Sequence[float] | None = None) -> np.ndarray:
-    """The 23-number pose vector of a named pose (``NAMED_POSES``), float64 (23,).
-
-    ``position_m``: the wrist in the camera frame, metres (default ``DEFAULT_POSITION_M``,
-    about 0.5 m in front of the camera with the hand centred in the image).
-    """
-    if name not in _NAMED_ANGLES_DEG:
-        raise HandtrackError(f"unknown pose {name!r}; named poses: {', '.join(NAMED_POSES)}")
-    angles, (axis, degrees) = _NAMED_ANGLES_DEG[name]
-    pose = np.empty(N_POSE)
-    pose[:4] = _axis_angle_quaternion(axis, degrees)
-    pose[4:7] = DEFAULT_POSITION_M if position_m is None else position_m
-    pose[7:] = np.radians(angles)
-    return pose
-
-
-def parse_pose_vector(text: str, source: str = "--pose-vector") -> np.ndarray:
-    """23 numbers separated by spaces or commas -> (23,) float64 (HandtrackError otherwise)."""
-    parts = text.replace(",", " ").split()
-    try:
-        values = np.array([float(v) for v in parts], dtype=np.float64)
-    except ValueError:
-        raise HandtrackError(f"{source}: not a list of numbers: {text!r}") from None
-    if values.shape != (N_POSE,):
-        raise HandtrackError(f"{source}: expected {N_POSE} numbers ({' '.join(POSE_NAMES)}), got {len(values)}")
-    if not np.all(np.isfinite(values)):
-        raise HandtrackError(f"{source}: every number must be finite")
-    return values
-
-
-# --- the dimensions file -------------------------------------------------------------------------
-def _vec(tree: Mapping, key: str, n: int, where: str, path, positive: bool = False) -> list[float]:
-    v = tree.get(key)
-    if (not isinstance(v, list) or len(v) != n
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
-        raise FormatError(f"{where}.{key} must be a list of {n} numbers", path)
-    if positive and min(v) <= 0:
-        raise FormatError(f"{where}.{key} must be > 0", path)
-    return [float(x) for x in v]
-
-
-def _num(tree: Mapping, key: str, where: str, path, positive: bool = False) -> float:
-    v = tree.get(key)
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-        raise FormatError(f"{where}.{key} must be a number", path)
-    if positive and v <= 0:
-        raise FormatError(f"{where}.{key} must be > 0", path)
-    return float(v)
-
-
-def _table(tree: Mapping, key: str, where: str, path) -> Mapping:
-    v = tree.get(key)
-    if not isinstance(v, dict):
-        raise FormatError(f"missing table [{(where + '.') if where else ''}{key}]", path)
-    return v
-
-
-def read_dimensions(path: str | Path | None = None) -> tuple[dict, str]:
-    """Read and validate a hand dimensions TOML file (None = the packaged ``hand_right.toml``).
-
-    Returns ``(dimensions, source)``: the validated table in millimetres and degrees, and the
-    file's name for messages. Raises :class:`FormatError` naming the file and the key.
-    """
-    if path is None:
-        text = resources.files("handtrack_cli.data").joinpath(DEFAULT_MODEL).read_text()
-        source = f"packaged:{DEFAULT_MODEL}"
-    else:
-        source = str(path)
-        text = read_user_file(path, "hand model file", FormatError)
-    try:
-        tree = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise FormatError(f"not valid TOML ({e})", source) from None
-    if tree.get("format") != HAND_FORMAT:
-        raise FormatError(f"not a hand model file (format must be {HAND_FORMAT!r})", source)
-    if tree.get("version") != 1:
-        raise FormatError(f"unsupported hand model version {tree.get('version')!r} (this reader knows 1)", source)
-    d: dict = {"name": str(tree.get("name", "")),
-               "hand_length_mm": _num(tree, "hand_length_mm", "", source, True),
-               "hand_breadth_mm": _num(tree, "hand_breadth_mm", "", source, True)}
-    palm = _table(tree, "palm", "", source)
-    d["palm"] = {"proximal_y_mm": _num(palm, "proximal_y_mm", "palm", source),
-                 "distal_y_mm": _num(palm, "distal_y_mm", "palm", source),
-                 **{k: _vec(palm, k, n, "palm", source, True) for k, n in (
-                     ("proximal_semi_axes_mm", 2), ("distal_semi_axes_mm", 2),
-                     ("proximal_cap_mm", 3), ("distal_cap_mm", 3))}}
-    if d["palm"]["distal_y_mm"] >= d["palm"]["proximal_y_mm"]:
-        raise FormatError("palm.distal_y_mm must be below (more negative than) palm.proximal_y_mm", source)
-    pa, da = d["palm"]["proximal_semi_axes_mm"], d["palm"]["distal_semi_axes_mm"]
-    if abs(pa[0] / pa[1] - da[0] / da[1]) > 0.01 * pa[0] / pa[1]:
-        raise FormatError("palm.distal_semi_axes_mm must have the x/z ratio of palm.proximal_semi_axes_mm "
-                          "(the palm cylinder tapers uniformly)", source)
-    th = _table(tree, "thumb", "", source)
-    d["thumb"] = {"cmc_mm": _vec(th, "cmc_mm", 3, "thumb", source),
-                  **{k: _num(th, k, "thumb", source) for k in ("rest_abduction_deg", "rest_palmar_deg", "torsion_deg")},
-                  "segment_lengths_mm": _vec(th, "segment_lengths_mm", 3, "thumb", source, True),
-                  "radii_mm": _vec(th, "radii_mm", 3, "thumb", source, True),
-                  "base_offset_mm": _vec(th, "base_offset_mm", 3, "thumb", source),
-                  "base_semi_axes_mm": _vec(th, "base_semi_axes_mm", 3, "thumb", source, True)}
-    fingers = _table(tree, "fingers", "", source)
-    d["fingers"] = {}
-    for f in FINGERS[1:]:
-        ft = _table(fingers, f, "fingers", source)
-        w = f"fingers.{f}"
-        d["fingers"][f] = {"mcp_mm": _vec(ft, "mcp_mm", 3, w, source),
-                           "segment_lengths_mm": _vec(ft, "segment_lengths_mm", 3, w, source, True),
-                           "radii_mm": _vec(ft, "radii_mm", 4, w, source, True)}
-    return d, source
 
 
 # --- the model -----------------------------------------------------------------------------------
@@ -642,26 +374,3 @@ class HandModel:
     def __repr__(self) -> str:
         return (f"HandModel({self.source!r}, handedness={self.handedness!r}, hand_scale={self.hand_scale:g}, "
                 f"finger_scales={self.finger_scales})")
-
-
-def benchmark_kinematics(P: int = 64, repeats: int = 300, model: HandModel | None = None) -> dict:
-    """Time :meth:`HandModel.forward` on P random valid poses.
-
-    Returns ``{"P", "repeats", "ms_per_call" (median), "ms_p90", "us_per_pose"}``.
-    """
-    model = model or HandModel.load()
-    rng = np.random.default_rng(0)
-    poses = np.empty((P, N_POSE))
-    poses[:, :4] = rng.normal(size=(P, 4))
-    poses[:, 4:7] = rng.uniform(-0.1, 0.1, (P, 3)) + (0.0, 0.0, 0.5)
-    poses[:, 7:] = rng.uniform(POSE_LOWER[7:], POSE_UPPER[7:], (P, 16))
-    poses = project_to_pose_space(poses, model)
-    model.forward(poses)  # warm up
-    times = np.empty(repeats)
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        model.forward(poses)
-        times[i] = time.perf_counter() - t0
-    ms = np.median(times) * 1e3
-    return {"P": P, "repeats": repeats, "ms_per_call": float(ms), "ms_p90": float(np.percentile(times, 90) * 1e3),
-            "us_per_pose": float(ms * 1e3 / P)}

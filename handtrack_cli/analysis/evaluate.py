@@ -25,7 +25,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .io import FINGERTIPS, KEYPOINT_NAMES, STATUS_NAMES, STATUS_REINITIALISED, STATUS_TRACKED
+from ..io.poses import STATUS_NAMES, STATUS_REINITIALISED, STATUS_TRACKED
+from ..pose import FINGERTIPS, KEYPOINT_NAMES
 
 #: Thresholds of the success curve, mm: 0, 1, ..., 80.
 SUCCESS_THRESHOLDS_MM = np.arange(0.0, 81.0, 1.0)

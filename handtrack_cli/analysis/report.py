@@ -18,8 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .evaluate import Evaluation, frames_per_second, plot_success_curve, pyplot, status_counts
-from .io import STATUS_NAMES, Poses
+from ..io.poses import STATUS_NAMES, Poses
+from .evaluate import (
+    Evaluation,
+    frames_per_second,
+    plot_success_curve,
+    pyplot,
+    status_counts,
+)
 
 #: Stages outside the optimisation (figure 4.6 of the thesis), in pipeline order.
 MODULE_STAGES = ("load", "preprocess", "skin", "isolate")

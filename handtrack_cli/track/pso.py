@@ -16,9 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from .config import PSOConfig
-from .hand_model import ANGLES, project_to_pose_space
-
+from ..config import PSOConfig
+from ..pose import ANGLES, project_to_pose_space
 
 AA_INDICES = (7, 11, 14, 17, 20)  # thumb CMC AA and the four MCP AA (table 3.2)
 

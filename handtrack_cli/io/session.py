@@ -22,40 +22,13 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .errors import SessionError, check_format_header, read_user_file
+from ..camera import Intrinsics
+from ..errors import SessionError, check_format_header, read_user_file
 
 FORMAT = "handtrack-session"
 VERSION = 1
 _FRAME_RE = re.compile(r"^(\d{6})\.png$")
 REQUIRED_KEYS = ("format", "version", "device", "frame_count", "fps", "width", "height", "depth_unit", "intrinsics")
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole camera in pixels (OpenCV convention: pixel (u, v) centre at integer u, v)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def to_dict(self) -> dict[str, float]:
-        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
-
-    def project(self, points: np.ndarray) -> np.ndarray:
-        """Pixel coordinates (..., 2) of camera-frame points (..., 3) in metres."""
-        points = np.asarray(points, dtype=np.float64)
-        z = points[..., 2]
-        return np.stack([self.fx * points[..., 0] / z + self.cx, self.fy * points[..., 1] / z + self.cy], axis=-1)
-
-    def backproject(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Camera-frame points (..., 3) of pixels (u, v) at depth z (metres)."""
-        z = np.asarray(z, dtype=np.float64)
-        return np.stack([(np.asarray(u) - self.cx) * z / self.fx, (np.asarray(v) - self.cy) * z / self.fy, z], axis=-1)
-
-
-#: Kinect v1 depth camera, 640x480, 58 x 45 deg (table A.1; formats.md).
-KINECT_V1 = Intrinsics(fx=577.3, fy=579.4, cx=319.5, cy=239.5)
 
 
 @dataclass(frozen=True)

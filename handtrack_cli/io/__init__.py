@@ -1,0 +1,66 @@
+"""Files in and out: session directories, ``poses.h5``, ``ground_truth.h5`` (docs/formats.md), their
+validator (:mod:`.check`) and the data set importers (:mod:`.importers`).
+"""
+
+from __future__ import annotations
+
+from . import importers
+from .poses import (
+    POSES_FORMAT,
+    STATUS_BAD_FRAME,
+    STATUS_NAMES,
+    STATUS_NO_HAND,
+    STATUS_REINITIALISED,
+    STATUS_TRACKED,
+    PoseRow,
+    Poses,
+    PosesWriter,
+    read_poses,
+)
+from .session import (
+    FORMAT,
+    REQUIRED_KEYS,
+    VERSION,
+    BadFrame,
+    Frame,
+    Session,
+    SessionInfo,
+    SessionStats,
+    SessionWriter,
+    parse_session_json,
+    read_image,
+    session_stats,
+    utc_now,
+)
+from .truth import TRUTH_FORMAT, GroundTruth, read_ground_truth, write_ground_truth
+
+__all__ = [
+    "BadFrame",
+    "FORMAT",
+    "Frame",
+    "GroundTruth",
+    "POSES_FORMAT",
+    "PoseRow",
+    "Poses",
+    "PosesWriter",
+    "REQUIRED_KEYS",
+    "STATUS_BAD_FRAME",
+    "STATUS_NAMES",
+    "STATUS_NO_HAND",
+    "STATUS_REINITIALISED",
+    "STATUS_TRACKED",
+    "Session",
+    "SessionInfo",
+    "SessionStats",
+    "SessionWriter",
+    "TRUTH_FORMAT",
+    "VERSION",
+    "importers",
+    "parse_session_json",
+    "read_ground_truth",
+    "read_image",
+    "read_poses",
+    "session_stats",
+    "utc_now",
+    "write_ground_truth",
+]

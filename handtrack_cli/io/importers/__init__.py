@@ -1,0 +1,54 @@
+"""Data set importers, one module per data set, registered in :data:`IMPORTERS` (trimesh's ``exchange/`` idea).
+"""
+
+from __future__ import annotations
+
+from .common import ImportResult, Progress, parse_frame_range
+from .images import (
+    IMAGE_SUFFIXES,
+    depth_to_mm,
+    import_images,
+    list_images,
+    pair_images,
+    parse_intrinsics,
+    read_colour,
+    read_depth_units,
+)
+from .nyu import (
+    NYU_FPS,
+    NYU_INTRINSICS,
+    NYU_JOINT_NAMES,
+    NYU_KEYPOINT_MAP,
+    decode_nyu_depth,
+    encode_nyu_depth,
+    import_nyu,
+    load_nyu_joints,
+    nyu_keypoint_indices,
+    read_nyu_frame,
+    uvd_to_keypoints,
+)
+
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "ImportResult",
+    "NYU_FPS",
+    "NYU_INTRINSICS",
+    "NYU_JOINT_NAMES",
+    "NYU_KEYPOINT_MAP",
+    "Progress",
+    "decode_nyu_depth",
+    "depth_to_mm",
+    "encode_nyu_depth",
+    "import_images",
+    "import_nyu",
+    "list_images",
+    "load_nyu_joints",
+    "nyu_keypoint_indices",
+    "pair_images",
+    "parse_frame_range",
+    "parse_intrinsics",
+    "read_colour",
+    "read_depth_units",
+    "read_nyu_frame",
+    "uvd_to_keypoints",
+]

@@ -1,0 +1,77 @@
+"""Frame -> Observation: the skin colour model, skin data sets and training, hand isolation (thesis 3.1-3.2).
+"""
+
+from __future__ import annotations
+
+from .components import hysteresis, skin_components
+from .segment import (
+    Observation,
+    Segmenter,
+    colours_of_class,
+    robust_centre,
+    synthetic_frame,
+)
+from .skin_data import (
+    FORMATS,
+    IMAGE_EXTENSIONS,
+    UCI_BLOCK_ROWS,
+    Dataset,
+    MaskRule,
+    SkinDataError,
+    detect_format,
+    open_dataset,
+)
+from .skin_model import (
+    DEFAULT_MODEL_FILE,
+    FORMAT,
+    SKIN_NON,
+    SKIN_STRONG,
+    SKIN_WEAK,
+    VERSION,
+    SkinModel,
+    probability_for_radius,
+    radius_for_probability,
+    rgb_to_uv,
+    uv_index,
+)
+from .skin_train import (
+    TrainingResult,
+    evaluate,
+    model_from_histogram,
+    plot_histogram,
+    train,
+)
+
+__all__ = [
+    "DEFAULT_MODEL_FILE",
+    "Dataset",
+    "FORMAT",
+    "FORMATS",
+    "IMAGE_EXTENSIONS",
+    "MaskRule",
+    "Observation",
+    "SKIN_NON",
+    "SKIN_STRONG",
+    "SKIN_WEAK",
+    "Segmenter",
+    "SkinDataError",
+    "SkinModel",
+    "TrainingResult",
+    "UCI_BLOCK_ROWS",
+    "VERSION",
+    "colours_of_class",
+    "detect_format",
+    "evaluate",
+    "hysteresis",
+    "model_from_histogram",
+    "open_dataset",
+    "plot_histogram",
+    "probability_for_radius",
+    "radius_for_probability",
+    "rgb_to_uv",
+    "robust_centre",
+    "skin_components",
+    "synthetic_frame",
+    "train",
+    "uv_index",
+]

@@ -1,0 +1,168 @@
+"""Synthetic RGB-D sessions with exact ground truth (issue 8, part 1).
+
+The thesis could not measure its accuracy ("no annotated data set", section
+1.3); the reference evaluated on synthetic sequences without saying how it
+made them. This module makes them:
+
+1. **Motion** (:func:`motion_poses`): a schedule of key poses of the
+   project's hand model (open palm, fist, counting, pinch, palm turned
+   edge-on, ...) joined by minimum-jerk interpolation (Flash & Hogan 1985),
+   with durations that give the speeds of real hands at 30 fps (peak joint
+   speed up to about 330 deg/s, hand rotation up to about 210 deg/s,
+   fingertips up to about 1 m/s; the thesis quotes 5 m/s and 400 deg/s as
+   the extremes, 5.1.2).
+   Every sequence starts in the open-palm pose with the hand centred on the
+   optical axis, 0.4-0.8 m from the camera.
+2. **Scene** (:class:`SceneLayout`, :func:`scene_meshes`,
+   :func:`forearm_meshes`): the hand with a forearm (bare wrist, then a
+   sleeve), a head (skin-coloured face, hair) and torso farther away
+   (1.1-1.4 m), and a background wall, shaded by
+   :class:`~handtrack_cli.render.ShadedRenderer`. Skin is the default skin
+   model's mean colour (table B.1 c: U 112.8, V 157.0); every other colour is
+   far from it (Mahalanobis radius > 2.3 at any shading).
+3. **Kinect v1 depth** (:func:`kinect_depth`): projector shadows, axial noise
+   growing with z^2, 1/8-pixel disparity quantisation, millimetre rounding,
+   missing pixels along depth edges and at grazing angles, scattered holes,
+   and the 0.4-4 m working range.
+
+:func:`synthesize` writes the session (formats.md 1) and its
+``ground_truth.h5`` (formats.md 3, keypoints and poses of the exact poses).
+
+Pose vectors follow formats.md 2: ``qx qy qz qw`` (scalar last), wrist
+position in the OpenCV camera frame (m), 16 joint angles (rad). Array
+functions take and return numpy arrays; nothing loops over pixels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import __version__
+from ..camera import KINECT_V1, Intrinsics
+from ..config import HandConfig
+from ..errors import ConfigError, SessionError
+from ..io.session import SessionWriter
+from ..io.truth import write_ground_truth
+from ..model.hand import HandModel
+from ..pose import POS
+from .motion import MOTIONS, motion_poses, open_pose
+from .noise import NOISE_MODELS, KinectNoise, exact_depth, kinect_depth, sensor_rgb
+from .scene import (
+    SceneLayout,
+    _mirror,
+    _unit_rgb,
+    forearm_meshes,
+    light_gain,
+    scene_meshes,
+)
+
+# ============================================================================================
+# The session
+# ============================================================================================
+
+def intrinsics_for_size(width: int, height: int) -> Intrinsics:
+    """The Kinect v1 camera (formats.md 1) scaled to a ``width`` x ``height`` image (same field of view)."""
+    sx, sy = width / 640.0, height / 480.0
+    k = KINECT_V1
+    return Intrinsics(fx=k.fx * sx, fy=k.fy * sy, cx=(k.cx + 0.5) * sx - 0.5, cy=(k.cy + 0.5) * sy - 0.5)
+
+
+@dataclass
+class SynthResult:
+    """What :func:`synthesize` wrote: the session path, poses (N, 23) and keypoints (N, 21, 3) metres."""
+
+    path: Path
+    frames: int
+    poses: np.ndarray
+    keypoints: np.ndarray
+    source: str
+
+
+def _check(ok: bool, what: str) -> None:
+    if not ok:
+        raise ConfigError(what)
+
+
+def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_scale: float = 1.0,
+               handedness: str = "right", noise: str = "kinect", fps: float = 30.0,
+               size: tuple[int, int] = (640, 480), distance_m: float = 0.6, hand_config=None,
+               backend: str = "osmesa", layout: SceneLayout = SceneLayout(),
+               kinect: KinectNoise = KinectNoise(), overwrite: bool = False,
+               progress: Callable | None = None) -> SynthResult:
+    """Render a synthetic session of ``motion`` into ``out`` with ``ground_truth.h5``.
+
+    ``frames`` at ``fps``; ``seed`` fixes the random motion and the noise (the
+    same arguments give the same files); ``size`` (W, H) pixels with the Kinect
+    v1 field of view; ``distance_m`` the depth of the hand's centre in the first
+    frame (0.4-0.8 m); ``hand_config`` a :class:`~handtrack_cli.config.HandConfig`
+    (its scale and handedness are replaced by ``hand_scale`` and
+    ``handedness``). ``progress(iterable, total)`` wraps the loop over frames.
+    Frames are written as they are rendered; the ground truth of every frame
+    written is saved even if the run is interrupted.
+    """
+    from ..render.shaded import ShadedRenderer
+
+    _check(motion in MOTIONS, f"unknown motion {motion!r} (choose from {', '.join(MOTIONS)})")
+    _check(noise in NOISE_MODELS, f"unknown noise model {noise!r} (choose from {', '.join(NOISE_MODELS)})")
+    _check(isinstance(frames, int) and frames >= 1, f"frames must be a positive integer, got {frames!r}")
+    _check(fps > 0 and np.isfinite(fps), f"fps must be positive, got {fps!r}")
+    _check(0.5 <= hand_scale <= 1.6, f"hand scale {hand_scale!r} is not a human hand (want 0.5..1.6)")
+    _check(handedness in ("right", "left"), f"handedness must be 'right' or 'left', got {handedness!r}")
+    _check(0.4 <= distance_m <= 0.8, f"distance {distance_m!r} m outside the tracking range 0.4..0.8 m")
+    width, height = size
+    _check(64 <= width <= 1920 and 48 <= height <= 1440, f"image size {width}x{height} outside 64x48..1920x1440")
+    out = Path(out)
+    if (out / "session.json").exists():
+        if not overwrite:
+            raise SessionError("already holds a session (choose another directory or --overwrite)", out)
+
+    hand_cfg = dataclasses.replace(hand_config or HandConfig(), hand_scale=float(hand_scale), handedness=handedness)
+    model = HandModel.from_config(hand_cfg)
+    mirror = -1.0 if handedness == "left" else 1.0
+    intr = intrinsics_for_size(width, height)
+    motion_rng = np.random.default_rng([seed, 0])
+    noise_rng = np.random.default_rng([seed, 1])
+
+    p0 = open_pose(model, distance_m, intr, width, height)
+    poses = motion_poses(motion, frames, fps, p0, model, motion_rng, mirror)
+    kinematics = model.forward(poses)
+    keypoints, transforms = kinematics.keypoints, kinematics.primitive_transforms
+    elbow = p0[POS] + _mirror(layout.elbow_offset_m, mirror)
+    source = (f"handtrack {__version__} synth: motion={motion} frames={frames} seed={seed} fps={fps:g} "
+              f"hand_scale={hand_scale:g} handedness={handedness} noise={noise} size={width}x{height} "
+              f"distance={distance_m:g}m")
+
+    renderer = ShadedRenderer(width, height, intr, backend=backend)
+    written = 0
+    try:
+        gain = light_gain(renderer)
+        hand_rgb = _unit_rgb(layout.hand_rgb, gain)
+        static = scene_meshes(layout, mirror, gain)
+        with SessionWriter(out, width, height, intr, fps=fps, device="synthetic", notes=source,
+                           overwrite=overwrite) as writer:
+            indices = range(frames)
+            for i in (progress(indices, total=frames) if progress else indices):
+                rgb, z = renderer.render(model, transforms[i], hand_rgb,
+                                         extra=static + forearm_meshes(poses[i], elbow, layout, gain))
+                if noise == "kinect":
+                    depth = kinect_depth(z, intr, noise_rng, kinect)
+                    rgb = sensor_rgb(rgb, noise_rng, kinect.rgb_sigma)
+                else:
+                    depth = exact_depth(z)
+                writer.write(rgb, depth, timestamp_s=i / fps)
+                written += 1
+                if written % 10 == 0:
+                    writer.flush()
+    finally:
+        if written:
+            write_ground_truth(out / "ground_truth.h5", np.arange(written), keypoints[:written],
+                               poses[:written], source=source)
+        close = getattr(renderer, "close", None)
+        if close:
+            close()
+    return SynthResult(out, written, poses, keypoints, source)
