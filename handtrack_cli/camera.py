@@ -1,4 +1,12 @@
-"""camera."""
+"""The camera: pinhole intrinsics and the one image-region type, :class:`Roi`.
+
+Camera model (thesis eqs. 3.20-3.26, OpenCV convention): a camera-frame
+point (X, Y, Z) in metres (x right, y down, z forward) projects to pixel
+``u = fx X / Z + cx``, ``v = fy Y / Z + cy``, the centre of pixel (i, j)
+being the integer point (i, j). :class:`Roi` is every image box of the
+project: the renderer's zoomed tile camera, the objective's resampled
+observation and the overlay's crops.
+"""
 
 from __future__ import annotations
 
@@ -150,6 +158,19 @@ class Roi:
             out = out.copy()
             out[outside] = fill
         return out
+
+    def warp(self, image: np.ndarray, tile_w: int, tile_h: int) -> np.ndarray:
+        """``image`` (H, W[, C]) scaled onto the tile grid (tile_h, tile_w[, C]) with area averaging.
+
+        The same pixel mapping as :meth:`camera` and :meth:`resample`, for
+        pictures (overlay crops); outside the image is black.
+        """
+        import cv2
+
+        sx, sy = tile_w / self.width, tile_h / self.height
+        m = np.array([[sx, 0.0, -self.u0 * sx - 0.5], [0.0, sy, -self.v0 * sy - 0.5]])
+        return cv2.warpAffine(np.ascontiguousarray(image), m, (int(tile_w), int(tile_h)), flags=cv2.INTER_AREA,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def contains(self, points_uv: np.ndarray) -> np.ndarray:
         """(N,) bool: which points (N, 2) lie inside the box."""

@@ -16,14 +16,13 @@ from conftest import check_format
 
 from handtrack_cli.analysis import (
     blend_model,
-    crop_box,
     depth_difference,
     depth_image,
     energy_image,
     even_size,
     paint_mask,
 )
-from handtrack_cli.camera import Intrinsics
+from handtrack_cli.camera import Intrinsics, Roi
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
 from handtrack_cli.io import PoseRow, PosesWriter, SessionWriter
@@ -61,10 +60,13 @@ def test_depth_image_and_difference():
     assert img[0, 2, 0] > img[0, 2, 2]  # tau: the red end of the colour map
 
 
-def test_crop_box_and_even_size():
-    x0, y0, w, h = crop_box(np.array([[10.0, 20.0], [30.0, 60.0], [np.nan, 0.0]]), aspect=2.0, padding=0.0)
-    assert (w, h) == (80.0, 40.0) and (x0 + w / 2, y0 + h / 2) == (20.0, 40.0)
-    assert crop_box(np.full((2, 2), np.nan), 1.0, 0.1) is None
+def test_roi_warp_maps_the_box_onto_the_tile_and_even_size_pads():
+    """Roi.warp puts the box's content on the tile (outside black); even_size pads to even sides."""
+    image = np.zeros((40, 60, 3), np.uint8)
+    image[10:20, 30:40] = 255
+    tile = Roi(29.5, 9.5, 39.5, 19.5).warp(image, 20, 20)
+    assert tile.shape == (20, 20, 3) and tile[1:-1, 1:-1].min() == 255
+    assert Roi(59.5, 39.5, 69.5, 49.5).warp(image, 8, 8).max() == 0
     assert even_size(np.zeros((5, 7, 3), np.uint8)).shape == (6, 8, 3)
 
 

@@ -11,12 +11,12 @@ import pytest
 from click.testing import CliRunner
 from conftest import check_format
 
+from handtrack_cli import rotations, synth
 from handtrack_cli.camera import Intrinsics
 from handtrack_cli.cli import cli, main
 from handtrack_cli.io import PoseRow, PosesWriter, Session, read_ground_truth
 from handtrack_cli.model import HandModel
 from handtrack_cli.observe import SkinModel, rgb_to_uv
-from handtrack_cli import rotations, synth
 
 TIPS = [4, 8, 12, 16, 20]
 DIPS = [3, 7, 11, 15, 19]

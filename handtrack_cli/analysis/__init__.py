@@ -26,6 +26,8 @@ from .evaluate import (
 )
 from .overlay import (
     BONES,
+    CROP_MIN_PX,
+    CROP_PADDING,
     FINGER_COLOURS,
     MASK_COLOUR,
     MODEL_COLOUR,
@@ -33,7 +35,6 @@ from .overlay import (
     OverlayComposer,
     OverlayOptions,
     blend_model,
-    crop_box,
     depth_difference,
     depth_image,
     draw_skeleton,
@@ -42,7 +43,6 @@ from .overlay import (
     paint_mask,
     put_text,
     render_overlay,
-    resample_box,
     rows_by_frame,
     run_config,
     run_skin_model,
@@ -70,6 +70,8 @@ from .report import (
 
 __all__ = [
     "BONES",
+    "CROP_MIN_PX",
+    "CROP_PADDING",
     "Evaluation",
     "FINGER_COLOURS",
     "H264Writer",
@@ -87,7 +89,6 @@ __all__ = [
     "build_plots",
     "build_report",
     "config_rows",
-    "crop_box",
     "curve_area",
     "depth_difference",
     "depth_image",
@@ -114,7 +115,6 @@ __all__ = [
     "pyplot",
     "render_html",
     "render_overlay",
-    "resample_box",
     "rows_by_frame",
     "run_config",
     "run_skin_model",

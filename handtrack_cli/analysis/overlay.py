@@ -34,7 +34,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..camera import Intrinsics
+from ..camera import Intrinsics, Roi
 from ..config import Config, from_dict
 from ..errors import ConfigError, FormatError, HandtrackError
 from ..io.poses import STATUS_NAMES, Poses
@@ -53,6 +53,9 @@ BONES = (
 )
 #: Colour of each finger's bones and keypoints (RGB): palm/wrist, thumb, index, middle, ring, little.
 FINGER_COLOURS = ((255, 255, 255), (255, 80, 80), (255, 200, 40), (80, 220, 80), (60, 160, 255), (200, 90, 255))
+#: Swarm tiles: the crop around a hypothesis's keypoints, padded by this fraction of its size, at least this many pixels.
+CROP_PADDING = 0.15
+CROP_MIN_PX = 16.0
 MODEL_COLOUR = (0.25, 0.75, 1.0)  # RGB 0..1 of the rendered model
 MASK_COLOUR = np.array([255, 60, 200], dtype=np.float32)  # skin mask painted over depth
 
@@ -157,30 +160,6 @@ def put_text(image: np.ndarray, text: str, corner: str) -> np.ndarray:
     cv2.rectangle(image, (0, y - th - pad), (tw + 2 * pad, y + base + pad // 2), (0, 0, 0), -1)
     cv2.putText(image, text, (pad, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick, cv2.LINE_AA)
     return image
-
-
-def crop_box(points_uv: np.ndarray, aspect: float, padding: float, min_size: float = 16.0
-             ) -> tuple[float, float, float, float] | None:
-    """A box (x0, y0, width, height) in pixels around ``points_uv`` (M, 2), padded by ``padding`` of its
-    size on each side and widened to ``aspect`` = width / height; None if no point is finite."""
-    p = np.asarray(points_uv, dtype=np.float64).reshape(-1, 2)
-    p = p[np.all(np.isfinite(p), axis=1)]
-    if len(p) == 0:
-        return None
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    centre = (lo + hi) / 2
-    w, h = np.maximum(hi - lo, min_size) * (1 + 2 * padding)
-    w, h = max(w, h * aspect), max(h, w / aspect)
-    return centre[0] - w / 2, centre[1] - h / 2, w, h
-
-
-def resample_box(image: np.ndarray, box: tuple[float, float, float, float], width: int, height: int) -> np.ndarray:
-    """The pixels of ``box`` (x0, y0, w, h) of ``image`` scaled to ``width`` x ``height`` (outside: black)."""
-    x0, y0, w, h = box
-    sx, sy = width / w, height / h
-    m = np.array([[sx, 0.0, -x0 * sx], [0.0, sy, -y0 * sy]])
-    return cv2.warpAffine(image, m, (width, height), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_CONSTANT,
-                          borderValue=(0, 0, 0))
 
 
 def even_size(image: np.ndarray) -> np.ndarray:
@@ -407,12 +386,14 @@ class OverlayComposer:
             return
         order = np.flatnonzero(keep)[np.argsort(np.nan_to_num(scores[keep], nan=np.inf), kind="stable")]
         kin = self.model.forward(hyp[order])
-        box = crop_box(self.intrinsics.project(kin.keypoints), self.tile_w / self.tile_h, padding=0.15)
-        if box is None:
+        uv = self.intrinsics.project(kin.keypoints).reshape(-1, 2)
+        if not np.isfinite(uv).all(axis=1).any():
             return
+        box = Roi.around(uv, CROP_PADDING, (frame.depth.shape[1], frame.depth.shape[0]), aspect=self.tile_w / self.tile_h,
+                         min_size=CROP_MIN_PX)
         for slot, (p, transforms) in enumerate(zip(order, kin.primitive_transforms)):
             rgb, depth = self.renderer.render(self.model, transforms, color=MODEL_COLOUR)
-            tile = resample_box(blend_model(frame.rgb, rgb, depth, 0.7), box, self.tile_w, self.tile_h)
+            tile = box.warp(blend_model(frame.rgb, rgb, depth, 0.7), self.tile_w, self.tile_h)
             put_text(tile, f"{slot + 1}: {scores[p]:.3f}", "bottom-left")
             if slot == 0:
                 cv2.rectangle(tile, (0, 0), (self.tile_w - 1, self.tile_h - 1), (255, 220, 0), 1)

@@ -5,6 +5,15 @@ tracker's policies and the loop over frames.
 from __future__ import annotations
 
 from .objective import Objective, TiledObservation, penalty
+from .policies import (
+    ELONGATED_RATIO,
+    JOINT_DEPTH_BEHIND_SKIN_M,
+    blob_poses,
+    cut_forearm,
+    predict_pose,
+    seed_swarm,
+    track_lost,
+)
 from .pso import (
     AA_INDICES,
     PSO,
@@ -19,14 +28,15 @@ from .tracker import (
     FrameResult,
     Tracker,
     bad_frame_result,
-    cut_forearm,
     track_session,
 )
 
 __all__ = [
     "AA_INDICES",
+    "ELONGATED_RATIO",
     "Evaluator",
     "FrameResult",
+    "JOINT_DEPTH_BEHIND_SKIN_M",
     "Objective",
     "PSO",
     "STAGES",
@@ -34,10 +44,14 @@ __all__ = [
     "TiledObservation",
     "Tracker",
     "bad_frame_result",
+    "blob_poses",
     "constriction",
     "cut_forearm",
     "disturbance_amplitudes",
     "disturbed_copies",
     "penalty",
+    "predict_pose",
+    "seed_swarm",
+    "track_lost",
     "track_session",
 ]

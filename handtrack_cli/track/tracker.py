@@ -19,7 +19,6 @@ a resumed run gives exactly the rows of an uninterrupted one.
 
 from __future__ import annotations
 
-import dataclasses
 import multiprocessing as mp
 import signal
 import threading
@@ -42,11 +41,12 @@ from ..io.session import BadFrame, Frame, Session
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import named_pose, project_to_pose_space
+from ..pose import named_pose
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from .objective import Objective, TiledObservation, penalty
-from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
+from .policies import blob_poses, cut_forearm, predict_pose, seed_swarm, track_lost
+from .pso import PSO, Swarm, disturbance_amplitudes
 
 STAGES = ("load", "preprocess", "skin", "isolate", "kinematics", "render", "objective", "optimise", "total")
 
@@ -69,31 +69,6 @@ class FrameResult:
     def empty(cls, frame_index: int, status: int, timing: dict[str, float] | None = None) -> "FrameResult":
         return cls(frame_index, np.full(23, np.nan, np.float32), np.full((21, 3), np.nan, np.float32),
                    float("nan"), np.full(3, np.nan, np.float32), status, dict(timing or {}))
-
-
-def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics, margin_m: float) -> Observation:
-    """The observation without the skin beyond the wrist (a bare forearm), beyond the thesis.
-
-    The hand model has no forearm, so forearm skin in S_O pulls the silhouette
-    term towards the elbow. With the previous pose's keypoints (21, 3), pixels
-    farther than ``margin_m`` beyond the wrist along the wrist -> middle MCP
-    axis (measured in the image at the wrist's depth) leave S_O and D_O.
-    Nothing is cut when the axis points at the camera (shorter than 10 pixels).
-    """
-    uv = intrinsics.project(keypoints[[0, 9]])
-    axis = uv[1] - uv[0]
-    length = float(np.hypot(*axis))
-    if length < 10.0 or keypoints[0, 2] <= 0:
-        return obs
-    axis /= length
-    margin_px = margin_m * intrinsics.fx / keypoints[0, 2]
-    h, w = obs.mask.shape
-    along = ((np.arange(w)[None, :] - uv[0, 0]) * axis[0] + (np.arange(h)[:, None] - uv[0, 1]) * axis[1])
-    keep = along >= -margin_px
-    mask = obs.mask & keep
-    if not mask.any():
-        return obs
-    return dataclasses.replace(obs, mask=mask, depth_mm=np.where(keep, obs.depth_mm, np.float32(0.0)))
 
 
 # ---------------------------------------------------------------------------
@@ -276,10 +251,7 @@ class Tracker:
         """Constant-velocity prediction (23,) from the last two tracked frames, or None."""
         if not self.cfg.tracking.predict_motion or self.before is None:
             return None
-        prev, before = self.previous.astype(np.float64), self.before.astype(np.float64)
-        if np.dot(prev[:4], before[:4]) < 0:
-            before[:4] = -before[:4]  # the same rotation, on prev's side of the quaternion sphere
-        return project_to_pose_space(2.0 * prev - before, self.model)
+        return predict_pose(self.previous, self.before, self.model)
 
     def _seed_swarm(self, pose: np.ndarray, rng: np.random.Generator, particles: int | None = None,
                     spread: float | None = None, predicted: np.ndarray | None = None) -> np.ndarray:
@@ -290,14 +262,7 @@ class Tracker:
         """
         p = particles or self.cfg.pso.particles
         spread = self.cfg.init.amplitude_scale_max if spread is None else spread
-        pose = np.asarray(pose, dtype=np.float64)
-        if predicted is None:
-            rows = [pose[None], disturbed_copies(pose, p - 1, self.amplitudes, spread, rng)]
-        else:
-            n_pred = (p - 2) // 2
-            rows = [pose[None], predicted[None], disturbed_copies(predicted, n_pred, self.amplitudes, spread, rng),
-                    disturbed_copies(pose, p - 2 - n_pred, self.amplitudes, spread, rng)]
-        return project_to_pose_space(np.vstack(rows), self.model)
+        return seed_swarm(pose, p, self.amplitudes, spread, rng, self.model, predicted)
 
     def _roi(self, obs: Observation, keypoints: np.ndarray) -> Roi:
         """The box of the swarm's first pose (the previous pose, or the start pose) projected, joined
@@ -321,44 +286,13 @@ class Tracker:
         return self.pso.run(initial, score, rng, generations)
 
     def _lost(self, swarm: Swarm, obs: Observation) -> bool:
-        tc = self.cfg.tracking
-        if swarm.best_score > tc.loss_score:
-            return True
-        if obs.centroid_m is None:
-            return False
         centre = self.hand_centre(self.model.forward(swarm.best).keypoints[0])
-        return float(np.linalg.norm(centre - obs.centroid_m)) > tc.loss_distance_m
+        return track_lost(swarm.best_score, centre, obs.centroid_m, self.cfg.tracking)
 
     # -- (re-)initialisation from the blob --
     def blob_poses(self, obs: Observation) -> list[np.ndarray]:
-        """Open-palm poses (23,) placed at the blob's 3D centroid, rotated about the optical axis
-        so the fingers lie along the blob's principal axis (both directions; first the one
-        pointing up in the image)."""
-        template = self._template.copy()
-        mask = obs.mask
-        vs, us = np.nonzero(mask)
-        angles = [0.0]
-        if len(us) >= 3:
-            pts = np.column_stack([us, vs]).astype(np.float64)
-            cov = np.cov((pts - pts.mean(axis=0)).T)
-            evals, evecs = np.linalg.eigh(cov)
-            d = evecs[:, -1]
-            if d[1] > 0:
-                d = -d  # fingers up in the image first
-            if evals[-1] > 1.5 * max(evals[0], 1e-9):  # an elongated blob: its axis means something
-                a = float(np.arctan2(d[0], -d[1]))  # rotation taking image-up (0, -1) onto d
-                angles = [a, a + np.pi]
-        centre = obs.centroid_m.copy()
-        centre[2] += 0.01  # the blob's points lie on the skin; the joints about 1 cm behind it
-        poses = []
-        for a in angles:
-            q = np.array([0.0, 0.0, np.sin(a / 2), np.cos(a / 2)])
-            rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
-            pose = template.copy()
-            pose[:4] = q
-            pose[4:7] = centre - rz @ self._template_centre
-            poses.append(pose)
-        return poses
+        """Open-palm poses (23,) placed at the blob (:func:`~handtrack_cli.track.policies.blob_poses`)."""
+        return blob_poses(obs.mask, obs.centroid_m, self._template, self._template_centre)
 
     def _initialise(self, obs: Observation, rng: np.random.Generator) -> Swarm:
         """Start afresh at the blob when place_at_blob (else at the fixed open-palm pose)."""

@@ -1,0 +1,137 @@
+"""The tracker's decisions, each a pure function of plain arrays (tested on their own).
+
+* :func:`predict_pose` -- constant-velocity motion prediction from the last two poses;
+* :func:`seed_swarm` -- a frame's initial swarm S_0 (thesis 3.5.2, appendix B amplitudes);
+* :func:`track_lost` -- loss detection from the score and the model-to-blob distance;
+* :func:`blob_poses` -- (re-)initialisation poses placed at the observed blob, along its axis;
+* :func:`cut_forearm` -- the observation without the skin beyond the wrist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..camera import Intrinsics
+from ..config import TrackingConfig
+from ..observe import Observation
+from ..pose import POS, QUAT, project_to_pose_space
+from .pso import disturbed_copies
+
+#: Joints sit about this far behind the skin that the blob's points lie on, metres.
+JOINT_DEPTH_BEHIND_SKIN_M = 0.01
+#: A blob is elongated (its principal axis means something) above this eigenvalue ratio.
+ELONGATED_RATIO = 1.5
+
+
+def predict_pose(previous: np.ndarray, before: np.ndarray, model=None) -> np.ndarray:
+    """Constant-velocity prediction (23,) ``2 previous - before``, projected into the pose space.
+
+    ``previous``, ``before`` (23,): the poses of the last two tracked frames.
+    ``before``'s quaternion is flipped onto ``previous``'s side of the
+    quaternion sphere first (the same rotation), so the extrapolation does not
+    pass through the opposite rotation. ``model`` supplies the joint limits.
+    """
+    prev, before = np.asarray(previous, np.float64).copy(), np.asarray(before, np.float64).copy()
+    if np.dot(prev[QUAT], before[QUAT]) < 0:
+        before[QUAT] = -before[QUAT]
+    return project_to_pose_space(2.0 * prev - before, model)
+
+
+def seed_swarm(pose: np.ndarray, particles: int, amplitudes: np.ndarray, spread: float,
+               rng: np.random.Generator, model=None, predicted: np.ndarray | None = None) -> np.ndarray:
+    """S_0 of a frame (particles, 23): ``pose`` first, then disturbed copies (3.5.2), projected.
+
+    ``amplitudes`` (23,) the per-DOF disturbance amplitudes (appendix B),
+    scaled by U[0, ``spread``] per copy. With a ``predicted`` pose it is the
+    second particle and the centre of half of the disturbed copies.
+    """
+    p = int(particles)
+    pose = np.asarray(pose, dtype=np.float64)
+    if predicted is None:
+        rows = [pose[None], disturbed_copies(pose, p - 1, amplitudes, spread, rng)]
+    else:
+        n_pred = (p - 2) // 2
+        rows = [pose[None], predicted[None], disturbed_copies(predicted, n_pred, amplitudes, spread, rng),
+                disturbed_copies(pose, p - 2 - n_pred, amplitudes, spread, rng)]
+    return project_to_pose_space(np.vstack(rows), model)
+
+
+def track_lost(score: float, model_centre_m: np.ndarray, blob_centre_m: np.ndarray | None,
+               cfg: TrackingConfig) -> bool:
+    """Whether the frame's best hypothesis says the track is lost.
+
+    Lost when its score F exceeds ``cfg.loss_score`` or the centre of the
+    model's keypoints (3,) lies more than ``cfg.loss_distance_m`` metres
+    from the observed blob's centroid (3,) (None: no blob centre, not lost
+    by distance).
+    """
+    if score > cfg.loss_score:
+        return True
+    if blob_centre_m is None:
+        return False
+    return float(np.linalg.norm(np.asarray(model_centre_m) - blob_centre_m)) > cfg.loss_distance_m
+
+
+def blob_poses(mask: np.ndarray, centroid_m: np.ndarray, template: np.ndarray,
+               template_centre_m: np.ndarray) -> list[np.ndarray]:
+    """Poses (23,) of ``template`` placed at the blob and turned about the optical axis onto its axis.
+
+    ``mask`` (H, W) bool: the blob (S_O); ``centroid_m`` (3,) its 3D
+    centroid; ``template`` (23,) a pose with the wrist at the origin whose
+    keypoint centre is ``template_centre_m`` (3,). For an elongated blob
+    the fingers go along its principal axis, both directions (first the
+    one pointing up in the image); otherwise one upright pose. The hand's
+    centre goes :data:`JOINT_DEPTH_BEHIND_SKIN_M` behind the blob's centroid.
+    """
+    vs, us = np.nonzero(mask)
+    angles = [0.0]
+    if len(us) >= 3:
+        pts = np.column_stack([us, vs]).astype(np.float64)
+        cov = np.cov((pts - pts.mean(axis=0)).T)
+        evals, evecs = np.linalg.eigh(cov)
+        d = evecs[:, -1]
+        if d[1] > 0:
+            d = -d  # fingers up in the image first
+        if evals[-1] > ELONGATED_RATIO * max(evals[0], 1e-9):
+            a = float(np.arctan2(d[0], -d[1]))  # rotation taking image-up (0, -1) onto d
+            angles = [a, a + np.pi]
+    centre = np.array(centroid_m, copy=True)  # its own dtype, as the blob gives it
+    centre[2] += JOINT_DEPTH_BEHIND_SKIN_M
+    poses = []
+    for a in angles:
+        q = np.array([0.0, 0.0, np.sin(a / 2), np.cos(a / 2)])  # rotation by a about the optical axis
+        rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+        pose = np.array(template, dtype=np.float64)
+        pose[QUAT] = q
+        pose[POS] = centre - rz @ template_centre_m
+        poses.append(pose)
+    return poses
+
+
+def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics, margin_m: float) -> Observation:
+    """The observation without the skin beyond the wrist (a bare forearm), beyond the thesis.
+
+    The hand model has no forearm, so forearm skin in S_O pulls the silhouette
+    term towards the elbow. With the previous pose's keypoints (21, 3), pixels
+    farther than ``margin_m`` beyond the wrist along the wrist -> middle MCP
+    axis (measured in the image at the wrist's depth) leave S_O and D_O.
+    Nothing is cut when the axis points at the camera (shorter than 10 pixels).
+    """
+    uv = intrinsics.project(keypoints[[0, 9]])
+    axis = uv[1] - uv[0]
+    length = float(np.hypot(*axis))
+    if length < 10.0 or keypoints[0, 2] <= 0:
+        return obs
+    axis /= length
+    margin_px = margin_m * intrinsics.fx / keypoints[0, 2]
+    h, w = obs.mask.shape
+    along = ((np.arange(w)[None, :] - uv[0, 0]) * axis[0] + (np.arange(h)[:, None] - uv[0, 1]) * axis[1])
+    keep = along >= -margin_px
+    mask = obs.mask & keep
+    if not mask.any():
+        return obs
+    return dataclasses.replace(obs, mask=mask, depth_mm=np.where(keep, obs.depth_mm, np.float32(0.0)))
+
+
