@@ -419,7 +419,7 @@ def read_text_packaged() -> str:
 
 
 @pytest.mark.parametrize("mutate,message", [
-    (lambda t: t.replace('format = "handtrack-hand"', 'format = "x"'), "not a hand model file"),
+    (lambda t: t.replace('format = "handtrack-hand"', 'format = "x"'), "unknown format 'x'"),
     (lambda t: t.replace("[fingers.ring]", "[fingers.rung]"), "fingers.ring"),
     (lambda t: t.replace("radii_mm = [11.0, 10.0, 9.0]", "radii_mm = [11.0, 10.0]"), "thumb.radii_mm"),
     (lambda t: t.replace("hand_length_mm = 190.0", "hand_length_mm = -1"), "hand_length_mm"),

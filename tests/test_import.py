@@ -16,7 +16,7 @@ from hypothesis.extra.numpy import arrays
 
 from handtrack_cli.cli import main
 from handtrack_cli.errors import FormatError
-from handtrack_cli.io import Session, read_ground_truth
+from handtrack_cli.io import Session, parse_frame_range, read_ground_truth
 from handtrack_cli.io.importers import (
     NYU_INTRINSICS,
     NYU_JOINT_NAMES,
@@ -26,7 +26,6 @@ from handtrack_cli.io.importers import (
     encode_nyu_depth,
     load_nyu_joints,
     nyu_keypoint_indices,
-    parse_frame_range,
     read_depth_units,
     uvd_to_keypoints,
 )

@@ -8,8 +8,8 @@ from pathlib import Path
 import click
 
 from ..errors import HandtrackError
-from ..observe.skin_data import open_dataset
 from ..observe.skin_model import SkinModel, probability_for_radius
+from ..observe.skin_sets import open_dataset
 from ..observe.skin_train import evaluate, plot_histogram, train
 from ._common import build_config, config_option, echo, emit_json, progress
 

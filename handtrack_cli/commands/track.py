@@ -14,6 +14,8 @@ from tqdm import tqdm
 
 from ..config import BUDGETS, Config, from_dict
 from ..errors import ConfigError, HandtrackError
+from ..io import STATUS_REINITIALISED, STATUS_TRACKED
+from ..io.frames import select_frames
 from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
@@ -31,14 +33,6 @@ class Interrupted(HandtrackError):
 def _config_differences(a: Config, b: Config) -> list[str]:
     da, db = a.to_dict(), b.to_dict()
     return [f"{s}.{k}: {da[s][k]!r} vs {db[s][k]!r}" for s in da for k in da[s] if da[s][k] != db[s][k]]
-
-
-def frame_range(n: int, start: int, end: int | None, step: int) -> range:
-    """The session frames to track: start, start + step, ... < end (default: all)."""
-    end = n if end is None else min(end, n)
-    if start < 0 or step < 1 or (end is not None and end < 0):
-        raise HandtrackError(f"--start must be >= 0 and --step >= 1 (got {start}, {step})")
-    return range(start, end, step)
 
 
 @click.command("track")
@@ -75,7 +69,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
                                      "skin.model": None if skin_path is None else str(skin_path),
                                      "hand.hand_scale": hand_scale, "hand.handedness": "left" if left else None})
     s = Session(session)
-    frames = frame_range(len(s), start, end, step)
+    frames = select_frames(len(s), start, end, step)
     skin_model = SkinModel.from_config(cfg.skin)
 
     to_stdout = output is None and not sys.stdout.isatty()
@@ -94,8 +88,8 @@ def track_command(session, output, start, end, step, particles, generations, bud
         if diff:
             raise HandtrackError(f"cannot resume: written with another configuration ({'; '.join(diff[:3])})", path)
         if len(done):
-            last_pose = done.poses[-1] if done.status[-1] in (0, 2) else None
-            if len(done) > 1 and done.status[-2] in (0, 2) and done.status[-1] == 0:
+            last_pose = done.poses[-1] if done.status[-1] in (STATUS_TRACKED, STATUS_REINITIALISED) else None
+            if len(done) > 1 and done.status[-2] in (STATUS_TRACKED, STATUS_REINITIALISED) and done.status[-1] == STATUS_TRACKED:
                 before_pose = done.poses[-2]
             frames = [i for i in frames if i > int(done.frame_index[-1])]
     attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": str(session)}

@@ -5,6 +5,7 @@ validator (:mod:`.check`) and the data set importers (:mod:`.importers`).
 from __future__ import annotations
 
 from . import importers
+from .frames import parse_frame_range, select_frames
 from .poses import (
     POSES_FORMAT,
     STATUS_BAD_FRAME,
@@ -19,6 +20,7 @@ from .poses import (
 )
 from .session import (
     FORMAT,
+    IMAGE_SUFFIXES,
     REQUIRED_KEYS,
     VERSION,
     BadFrame,
@@ -39,6 +41,7 @@ __all__ = [
     "FORMAT",
     "Frame",
     "GroundTruth",
+    "IMAGE_SUFFIXES",
     "POSES_FORMAT",
     "PoseRow",
     "Poses",
@@ -56,10 +59,12 @@ __all__ = [
     "TRUTH_FORMAT",
     "VERSION",
     "importers",
+    "parse_frame_range",
     "parse_session_json",
     "read_ground_truth",
     "read_image",
     "read_poses",
+    "select_frames",
     "session_stats",
     "utc_now",
     "write_ground_truth",

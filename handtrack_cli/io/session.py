@@ -147,6 +147,10 @@ def _frame_indices(folder: Path) -> set[int]:
     return {int(m.group(1)) for name in os.listdir(folder) if (m := _FRAME_RE.match(name))}
 
 
+#: File name suffixes of the images readers accept (sessions, imports, skin data sets), lower case.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".pnm", ".webp")
+
+
 def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
     """An image file decoded by OpenCV (BGR order, as stored), or None when missing or unreadable.
 

@@ -8,7 +8,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Mapping
 
-from ..errors import FormatError, read_user_file
+from ..errors import FormatError, check_format_header, read_user_file
 from ..pose import FINGERS
 
 HAND_FORMAT = "handtrack-hand"
@@ -58,10 +58,7 @@ def read_dimensions(path: str | Path | None = None) -> tuple[dict, str]:
         tree = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise FormatError(f"not valid TOML ({e})", source) from None
-    if tree.get("format") != HAND_FORMAT:
-        raise FormatError(f"not a hand model file (format must be {HAND_FORMAT!r})", source)
-    if tree.get("version") != 1:
-        raise FormatError(f"unsupported hand model version {tree.get('version')!r} (this reader knows 1)", source)
+    check_format_header(tree, HAND_FORMAT, 1, source, FormatError)
     d: dict = {"name": str(tree.get("name", "")),
                "hand_length_mm": _num(tree, "hand_length_mm", "", source, True),
                "hand_breadth_mm": _num(tree, "hand_breadth_mm", "", source, True)}

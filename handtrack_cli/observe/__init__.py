@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from . import skin_sets
 from .components import hysteresis, skin_components
 from .segment import (
     Observation,
@@ -10,16 +11,6 @@ from .segment import (
     colours_of_class,
     robust_centre,
     synthetic_frame,
-)
-from .skin_data import (
-    FORMATS,
-    IMAGE_EXTENSIONS,
-    UCI_BLOCK_ROWS,
-    Dataset,
-    MaskRule,
-    SkinDataError,
-    detect_format,
-    open_dataset,
 )
 from .skin_model import (
     DEFAULT_MODEL_FILE,
@@ -34,6 +25,16 @@ from .skin_model import (
     rgb_to_uv,
     uv_index,
 )
+from .skin_sets import (
+    FORMATS,
+    LAYOUTS,
+    UCI_BLOCK_ROWS,
+    Dataset,
+    MaskRule,
+    SkinDataError,
+    detect_format,
+    open_dataset,
+)
 from .skin_train import (
     TrainingResult,
     evaluate,
@@ -47,7 +48,7 @@ __all__ = [
     "Dataset",
     "FORMAT",
     "FORMATS",
-    "IMAGE_EXTENSIONS",
+    "LAYOUTS",
     "MaskRule",
     "Observation",
     "SKIN_NON",
@@ -71,6 +72,7 @@ __all__ = [
     "rgb_to_uv",
     "robust_centre",
     "skin_components",
+    "skin_sets",
     "synthetic_frame",
     "train",
     "uv_index",

@@ -9,15 +9,9 @@ import cv2
 import numpy as np
 
 from .components import hysteresis
-from .skin_data import (
-    UCI_BLOCK_ROWS,
-    Dataset,
-    SkinDataError,
-    _load_pair,
-    _read_uci_block,
-    _uci_test_rows,
-)
 from .skin_model import SKIN_STRONG, SkinModel, uv_index
+from .skin_sets import UCI_BLOCK_ROWS, Dataset, SkinDataError
+from .skin_sets.base import load_pair, read_uci_block, uci_test_rows
 
 
 def _confusion(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -40,18 +34,18 @@ def _histogram_chunk(task):
     for di, kind, a, b, rule in items:
         acc = per.setdefault(di, [0, 0, 0])
         if kind == "uci":
-            rgb, skin, pos, bad = _read_uci_block(a, b[0], b[1])
+            rgb, skin, pos, bad = read_uci_block(a, b[0], b[1])
             if bad:
                 skipped.append(f"{a}: {len(bad)} malformed rows skipped (first: line {bad[0]})")
             if holdout is not None:
-                keep = ~_uci_test_rows(holdout[0], b[0], b[1], holdout[1])[pos]
+                keep = ~uci_test_rows(holdout[0], b[0], b[1], holdout[1])[pos]
                 rgb, skin = rgb[keep], skin[keep]
             idx = uv_index(rgb)
             hist += np.bincount(idx[skin], minlength=65536)
             acc[1] += len(skin)
             acc[2] += int(np.count_nonzero(skin))
             continue
-        loaded = _load_pair(a, b, rule)
+        loaded = load_pair(a, b, rule)
         if isinstance(loaded, str):
             skipped.append(loaded)
             continue
@@ -73,15 +67,15 @@ def _evaluate_chunk(task):
     skipped, images = [], 0
     for di, kind, a, b, rule in items:
         if kind == "uci":
-            rgb, skin, pos, bad = _read_uci_block(a, b[0], b[1])
+            rgb, skin, pos, bad = read_uci_block(a, b[0], b[1])
             if bad:
                 skipped.append(f"{a}: {len(bad)} malformed rows skipped (first: line {bad[0]})")
             if holdout is not None:
-                sel = _uci_test_rows(holdout[0], b[0], b[1], holdout[1])[pos]
+                sel = uci_test_rows(holdout[0], b[0], b[1], holdout[1])[pos]
                 rgb, skin = rgb[sel], skin[sel]
             classes = model.classify_index(uv_index(rgb))
         else:
-            loaded = _load_pair(a, b, rule)
+            loaded = load_pair(a, b, rule)
             if isinstance(loaded, str):
                 skipped.append(loaded)
                 continue

@@ -17,14 +17,14 @@ from typing import Callable
 import numpy as np
 
 from ..config import PSOConfig
-from ..pose import ANGLES, project_to_pose_space
+from ..pose import ANGLES, N_POSE, project_to_pose_space
 
 AA_INDICES = (7, 11, 14, 17, 20)  # thumb CMC AA and the four MCP AA (table 3.2)
 
 
 def disturbance_amplitudes(cfg_init) -> np.ndarray:
     """(23,) maximum disturbance per DOF (appendix B): quaternion, x, y, z, then AA / FE angles."""
-    a = np.empty(23)
+    a = np.empty(N_POSE)
     a[:4] = cfg_init.quaternion_amplitude
     a[4:6] = cfg_init.xy_amplitude_m
     a[6] = cfg_init.z_amplitude_m
@@ -41,7 +41,7 @@ def disturbed_copies(pose: np.ndarray, count: int, amplitudes: np.ndarray, scale
     s * amplitude * U[-1, 1]; the result is not yet projected.
     """
     s = rng.uniform(0.0, scale_max, size=(count, 1))
-    return pose[None, :] + s * amplitudes[None, :] * rng.uniform(-1.0, 1.0, size=(count, 23))
+    return pose[None, :] + s * amplitudes[None, :] * rng.uniform(-1.0, 1.0, size=(count, N_POSE))
 
 
 def constriction(c1: float, c2: float) -> float:

@@ -41,7 +41,7 @@ from ..io.session import BadFrame, Frame, Session
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import named_pose
+from ..pose import N_KEYPOINTS, N_POSE, named_pose
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from .objective import Objective, TiledObservation, penalty
@@ -67,7 +67,7 @@ class FrameResult:
 
     @classmethod
     def empty(cls, frame_index: int, status: int, timing: dict[str, float] | None = None) -> "FrameResult":
-        return cls(frame_index, np.full(23, np.nan, np.float32), np.full((21, 3), np.nan, np.float32),
+        return cls(frame_index, np.full(N_POSE, np.nan, np.float32), np.full((N_KEYPOINTS, 3), np.nan, np.float32),
                    float("nan"), np.full(3, np.nan, np.float32), status, dict(timing or {}))
 
 

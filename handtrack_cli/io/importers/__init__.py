@@ -3,9 +3,8 @@
 
 from __future__ import annotations
 
-from .common import ImportResult, Progress, parse_frame_range
+from .common import ImportResult, Progress
 from .images import (
-    IMAGE_SUFFIXES,
     depth_to_mm,
     import_images,
     list_images,
@@ -29,7 +28,6 @@ from .nyu import (
 )
 
 __all__ = [
-    "IMAGE_SUFFIXES",
     "ImportResult",
     "NYU_FPS",
     "NYU_INTRINSICS",
@@ -45,7 +43,6 @@ __all__ = [
     "load_nyu_joints",
     "nyu_keypoint_indices",
     "pair_images",
-    "parse_frame_range",
     "parse_intrinsics",
     "read_colour",
     "read_depth_units",

@@ -26,8 +26,9 @@ import numpy as np
 from ...camera import Intrinsics
 from ...errors import FormatError, HandtrackError
 from ...pose import KEYPOINT_NAMES
-from ..session import SessionWriter
-from .common import ImportResult, Progress, _plain, _read_image, parse_frame_range
+from ..frames import parse_frame_range
+from ..session import IMAGE_SUFFIXES, SessionWriter
+from .common import ImportResult, Progress, _plain, _read_image
 from .nyu import NYU_KEYPOINT_MAP
 
 for _ours, _nyu in (("thumb", "TH"), ("index", "F4"), ("middle", "F3"), ("ring", "F2"), ("little", "F1")):
@@ -41,7 +42,6 @@ assert tuple(NYU_KEYPOINT_MAP) == tuple(sorted(NYU_KEYPOINT_MAP, key=KEYPOINT_NA
 # folders of images
 # --------------------------------------------------------------------------
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".pnm", ".webp")
 
 
 def parse_intrinsics(text: str) -> Intrinsics:

@@ -11,9 +11,10 @@ import numpy as np
 from ...camera import Intrinsics
 from ...errors import FormatError, HandtrackError
 from ...pose import KEYPOINT_NAMES
+from ..frames import parse_frame_range
 from ..session import SessionWriter
 from ..truth import write_ground_truth
-from .common import ImportResult, Progress, _plain, _read_image, parse_frame_range
+from .common import ImportResult, Progress, _plain, _read_image
 
 # --------------------------------------------------------------------------
 # NYU Hand Pose Dataset
