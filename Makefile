@@ -15,7 +15,7 @@ PYTEST_ARGS ?=
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 export PIP_NO_INPUT := 1
 
-.PHONY: setup system venv test demo bench bench-accuracy example clean
+.PHONY: setup system venv test lint demo bench bench-accuracy example clean
 
 setup: system $(STAMP)
 
@@ -53,6 +53,10 @@ $(STAMP): pyproject.toml | system
 # The whole suite on both cores; tests sharing a GL resource are grouped (xdist_group, --dist loadgroup).
 test: setup
 	$(PY) -m pytest -q -n 2 --dist loadgroup $(PYTEST_ARGS)
+
+# Static checks (ruff: pyflakes, pycodestyle, import order, bugbear; configured in pyproject.toml).
+lint: setup
+	$(VENV)/bin/ruff check handtrack_cli tests
 
 # Track the bundled example session, render the overlay, evaluate, write the report: all into $(OUT)/.
 demo: setup

@@ -146,7 +146,7 @@ def test_segment_lengths_are_the_same_in_every_pose(handedness, scale):
     m = HandModel.load(hand_scale=scale, handedness=handedness)
     kp = m.forward(random_poses(200, seed=1)).keypoints
     rest = m.forward(identity_pose()).keypoints[0]
-    for f, chain in CHAINS.items():
+    for chain in CHAINS.values():
         seg = np.linalg.norm(np.diff(kp[:, chain], axis=1), axis=2)
         seg0 = np.linalg.norm(np.diff(rest[chain], axis=0), axis=1)
         np.testing.assert_allclose(seg, np.broadcast_to(seg0, seg.shape), atol=1e-12)

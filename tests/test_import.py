@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from handtrack_cli.cli import main
-from handtrack_cli.errors import FormatError
+from handtrack_cli.errors import FormatError, HandtrackError
 from handtrack_cli.io import Session, parse_frame_range, read_ground_truth
 from handtrack_cli.io.importers import (
     NYU_INTRINSICS,
@@ -130,7 +130,7 @@ def test_parse_frame_range():
     assert parse_frame_range(":2", 5) == range(0, 2)
     assert parse_frame_range("3:", 5) == range(3, 5)
     for bad in ("3:3", "4:9", "a:b", "2"):
-        with pytest.raises(Exception):
+        with pytest.raises(HandtrackError, match="--frames"):
             parse_frame_range(bad, 5)
 
 

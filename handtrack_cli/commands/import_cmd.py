@@ -6,8 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..io.importers.images import import_images, parse_intrinsics
-from ..io.importers.nyu import import_nyu
+from ..io.importers import IMPORTERS, parse_intrinsics
 from ._common import echo, progress
 
 _src = click.argument("src", type=click.Path(path_type=Path))
@@ -36,7 +35,7 @@ def import_nyu_command(src, out, kinect, frames, overwrite):
     fy 587.08, cx 320, cy 240) and ground_truth.h5 with the 20 NYU joints
     that are keypoints of ours (wrist NaN; docs/nyu-mapping.md).
     """
-    result = import_nyu(src, out, kinect=kinect, frames=frames, overwrite=overwrite,
+    result = IMPORTERS["nyu"](src, out, kinect=kinect, frames=frames, overwrite=overwrite,
                         progress=lambda it, total, desc: progress(it, total=total, desc=desc))
     echo(f"wrote {result.path}: {result.frames} frames with ground truth")
 
@@ -60,7 +59,7 @@ def import_images_command(src, out, intrinsics, depth_scale, rgb_dir, depth_dir,
     Images pair by file name (stem) when both folders use the same names,
     else by natural sort order.
     """
-    result = import_images(src, out, parse_intrinsics(intrinsics), depth_scale=depth_scale, rgb_dir=rgb_dir,
+    result = IMPORTERS["images"](src, out, parse_intrinsics(intrinsics), depth_scale=depth_scale, rgb_dir=rgb_dir,
                            depth_dir=depth_dir, fps=fps, frames=frames, overwrite=overwrite,
                            progress=lambda it, total, desc: progress(it, total=total, desc=desc))
     echo(f"wrote {result.path}: {result.frames} frames")

@@ -19,7 +19,6 @@ the few candidate blobs when choosing the nearest.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import cv2
@@ -28,6 +27,7 @@ import numpy as np
 from ..camera import KINECT_V1, Intrinsics
 from ..config import SegmentConfig
 from ..io.session import Frame
+from ..timing import StageTimer
 from .components import skin_components
 from .skin_model import SKIN_STRONG, SKIN_WEAK, SkinModel
 
@@ -102,16 +102,16 @@ class Segmenter:
         ``blob_choice = 'nearest'`` and limits D_O to ``hand_radius_m`` around it.
         """
         cfg = self.cfg
-        t0 = time.perf_counter()
-        rgb = np.ascontiguousarray(frame.rgb)
-        if cfg.median_ksize > 1:
-            rgb = cv2.medianBlur(rgb, cfg.median_ksize)
-        t1 = time.perf_counter()
-        classes = self.skin_model.classify(rgb)
-        t2 = time.perf_counter()
-        obs = self._isolate(classes, frame.depth, intrinsics, previous_centre_m)
-        t3 = time.perf_counter()
-        obs.timing = {"preprocess": t1 - t0, "skin": t2 - t1, "isolate": t3 - t2}
+        clock = StageTimer(("preprocess", "skin", "isolate"))
+        with clock("preprocess"):
+            rgb = np.ascontiguousarray(frame.rgb)
+            if cfg.median_ksize > 1:
+                rgb = cv2.medianBlur(rgb, cfg.median_ksize)
+        with clock("skin"):
+            classes = self.skin_model.classify(rgb)
+        with clock("isolate"):
+            obs = self._isolate(classes, frame.depth, intrinsics, previous_centre_m)
+        obs.timing = clock.seconds
         return obs
 
     # -- stage 3 ---------------------------------------------------------------------------

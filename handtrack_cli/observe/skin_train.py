@@ -65,7 +65,7 @@ def _evaluate_chunk(task):
     model = SkinModel.from_dict(model_dict)
     counts = np.zeros((3, 4), dtype=np.int64)
     skipped, images = [], 0
-    for di, kind, a, b, rule in items:
+    for _, kind, a, b, rule in items:
         if kind == "uci":
             rgb, skin, pos, bad = read_uci_block(a, b[0], b[1])
             if bad:

@@ -44,6 +44,7 @@ from ..observe.skin_model import SkinModel
 from ..pose import N_KEYPOINTS, N_POSE, named_pose
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
+from ..timing import StageTimer
 from .objective import Objective, TiledObservation, penalty
 from .policies import blob_poses, cut_forearm, predict_pose, seed_swarm, track_lost
 from .pso import PSO, Swarm, disturbance_amplitudes
@@ -98,12 +99,12 @@ class Evaluator:
 
     With ``workers`` > 1 the hypotheses of a generation are split between this
     process and ``workers - 1`` spawned render processes (one GL context
-    each), so both cores render. Accumulates per-stage seconds in ``timing``.
+    each), so both cores render. Accumulates per-stage seconds in ``clock``.
     """
 
     def __init__(self, model: HandModel, renderer: DepthRenderer, objective: Objective, workers: int = 1):
         self.model, self.renderer, self.objective = model, renderer, objective
-        self.timing = dict.fromkeys(("kinematics", "render", "objective"), 0.0)
+        self.clock = StageTimer(("kinematics", "render", "objective"))
         self.obs: TiledObservation | None = None
         self._conns, self._procs = [], []
         ctx = mp.get_context("spawn")
@@ -122,25 +123,22 @@ class Evaluator:
 
     def energies(self, poses: np.ndarray) -> np.ndarray:
         """(P, 3) F1, F2, F3 of hypotheses (P, 23)."""
-        t0 = time.perf_counter()
-        transforms = self.model.forward(poses).primitive_transforms.astype(np.float32)
-        t1 = time.perf_counter()
-        self.timing["kinematics"] += t1 - t0
+        clock = self.clock
+        with clock("kinematics"):
+            transforms = self.model.forward(poses).primitive_transforms.astype(np.float32)
         parts = np.array_split(np.arange(len(poses)), len(self._conns) + 1)
-        for conn, idx in zip(self._conns, parts[1:]):
-            conn.send(("evaluate", transforms[idx]))
-        depth = self.renderer.render_tiles(transforms[parts[0]], self.obs.roi)
-        t2 = time.perf_counter()
-        acc = [self.objective.accumulators(depth, self.obs)]
-        t3 = time.perf_counter()
-        for conn in self._conns:
-            try:
-                acc.append(conn.recv())
-            except EOFError:
-                raise RenderError("a render worker process ended unexpectedly (try --workers 1)") from None
-        t4 = time.perf_counter()
-        self.timing["render"] += (t2 - t1) + (t4 - t3)  # own pass + waiting for the workers' passes
-        self.timing["objective"] += t3 - t2
+        with clock("render"):  # this process's own pass
+            for conn, idx in zip(self._conns, parts[1:]):
+                conn.send(("evaluate", transforms[idx]))
+            depth = self.renderer.render_tiles(transforms[parts[0]], self.obs.roi)
+        with clock("objective"):
+            acc = [self.objective.accumulators(depth, self.obs)]
+        with clock("render"):  # waiting for the workers' passes
+            for conn in self._conns:
+                try:
+                    acc.append(conn.recv())
+                except EOFError:
+                    raise RenderError("a render worker process ended unexpectedly (try --workers 1)") from None
         return np.column_stack([self.objective.data_terms(np.concatenate(acc)), penalty(poses)])
 
     def close(self) -> None:
@@ -209,8 +207,7 @@ class Tracker:
         """Estimate the pose of ``frame``; never raises for a frame without a hand."""
         t_start = time.perf_counter()
         ev = self.evaluator
-        for k in ev.timing:
-            ev.timing[k] = 0.0
+        ev.clock.reset()
         prev_kp = None if self.previous is None else self.model.forward(self.previous).keypoints[0]
         obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp))
         timing = {"load": load_s, **obs.timing}
@@ -239,8 +236,8 @@ class Tracker:
         self.before = self.previous if status == STATUS_TRACKED else None
         self.previous = pose
         elapsed = time.perf_counter() - t_opt
-        timing.update(ev.timing)
-        timing["optimise"] = max(0.0, elapsed - sum(ev.timing.values()))
+        timing.update(ev.clock.seconds)
+        timing["optimise"] = max(0.0, elapsed - ev.clock.total())
         timing["total"] = time.perf_counter() - t_start + load_s
         # the last generation, best first; an initialisation search's larger swarm is cut to p particles
         keep = np.argsort(swarm.scores, kind="stable")[:self.cfg.pso.particles]

@@ -1,4 +1,9 @@
 """Data set importers, one module per data set, registered in :data:`IMPORTERS` (trimesh's ``exchange/`` idea).
+
+Each importer turns an existing recording into a session directory
+(docs/formats.md 1), with ``ground_truth.h5`` where the data set has labels,
+and returns an :class:`ImportResult`. ``handtrack import NAME`` runs
+``IMPORTERS[NAME]``.
 """
 
 from __future__ import annotations
@@ -27,7 +32,11 @@ from .nyu import (
     uvd_to_keypoints,
 )
 
+#: data set name -> import function ``(src, out, ..., frames=None, overwrite=False, progress=None) -> ImportResult``.
+IMPORTERS = {"nyu": import_nyu, "images": import_images}
+
 __all__ = [
+    "IMPORTERS",
     "ImportResult",
     "NYU_FPS",
     "NYU_INTRINSICS",
