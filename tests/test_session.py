@@ -144,6 +144,7 @@ def test_missing_directory(tmp_path, capsys):
                                       st.dictionaries(st.sampled_from(["fx", "fy", "cx", "cy"]),
                                                       st.floats(allow_nan=True)))))
 def test_session_json_reader_never_crashes(tmp_path_factory, meta):
+    """Any session.json either opens or gives a one-line SessionError naming the session."""
     path = tmp_path_factory.mktemp("fuzz")
     (path / "rgb").mkdir()
     (path / "depth").mkdir()
@@ -151,14 +152,15 @@ def test_session_json_reader_never_crashes(tmp_path_factory, meta):
     try:
         Session(path)
     except SessionError as e:
-        assert "session.json" in str(e) or "rgb" in str(e) or "depth" in str(e)
+        assert str(path) in str(e) and "\n" not in str(e)
 
 
 @settings(max_examples=40, deadline=None)
 @given(data=st.binary(max_size=200))
 def test_garbage_frames_are_bad_frames(tmp_path_factory, data):
+    """Bytes that are no 6x8 16-bit PNG make that frame a BadFrame naming its file; the other frame reads."""
     path = write_session(tmp_path_factory.mktemp("fz") / "s", frames=2, width=8, height=6)
     (path / "depth" / "000001.png").write_bytes(data)
     frames = list(Session(path).frames())
     assert not isinstance(frames[0], BadFrame)
-    assert isinstance(frames[1], BadFrame) or frames[1].depth.shape == (6, 8)
+    assert isinstance(frames[1], BadFrame) and frames[1].index == 1 and "000001.png" in str(frames[1])

@@ -1,0 +1,149 @@
+"""The tracker's decisions on their own: motion prediction, swarm seeding, loss detection, blob placement,
+forearm cut (handtrack_cli.track.policies)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handtrack_cli.camera import Intrinsics
+from handtrack_cli.config import InitConfig, TrackingConfig
+from handtrack_cli.model import HandModel
+from handtrack_cli.observe import Observation
+from handtrack_cli.pose import ANGLES, POS, POSE_LOWER, POSE_UPPER, QUAT, named_pose
+from handtrack_cli.rotations import quaternion_to_matrix
+from handtrack_cli.track import disturbance_amplitudes
+from handtrack_cli.track.policies import (
+    JOINT_DEPTH_BEHIND_SKIN_M,
+    blob_poses,
+    cut_forearm,
+    predict_pose,
+    seed_swarm,
+    track_lost,
+)
+
+K = Intrinsics(fx=500.0, fy=500.0, cx=79.5, cy=59.5)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return HandModel.load()
+
+
+def test_prediction_extrapolates_at_constant_velocity():
+    """The predicted pose is 2 previous - before for position and angles."""
+    before, previous = named_pose("open-palm", (0.0, 0.0, 0.5)), named_pose("open-palm", (0.01, 0.0, 0.5))
+    previous[12] += 0.1
+    p = predict_pose(previous, before)
+    np.testing.assert_allclose(p[POS], [0.02, 0.0, 0.5])
+    assert p[12] == pytest.approx(before[12] + 0.2)
+
+
+def test_prediction_takes_the_quaternion_on_the_previous_side_of_the_sphere():
+    """A quaternion of the same rotation with the opposite sign predicts no rotation change, not a flip."""
+    previous = named_pose("open-palm")
+    before = previous.copy()
+    before[QUAT] = -before[QUAT]
+    p = predict_pose(previous, before)
+    np.testing.assert_allclose(quaternion_to_matrix(p[QUAT]), quaternion_to_matrix(previous[QUAT]), atol=1e-12)
+
+
+def test_prediction_stays_inside_the_joint_limits():
+    """Extrapolating past a joint limit clamps the angle to it."""
+    before, previous = named_pose("open-palm"), named_pose("open-palm")
+    previous[12] = POSE_UPPER[12]
+    before[12] = POSE_UPPER[12] - 0.5
+    assert predict_pose(previous, before)[12] == POSE_UPPER[12]
+
+
+def test_seeding_keeps_the_pose_first_and_the_copies_within_the_amplitudes():
+    """S_0's first particle is the pose; the others differ by at most amplitude x spread and are valid poses."""
+    pose = named_pose("fist")
+    amp = disturbance_amplitudes(InitConfig())
+    s = seed_swarm(pose, 32, amp, 0.3, np.random.default_rng(0))
+    assert s.shape == (32, 23)
+    np.testing.assert_allclose(s[0], pose)
+    assert np.all(np.abs(s[1:, ANGLES] - pose[ANGLES]) <= 0.3 * amp[ANGLES] + 1e-12)
+    assert np.all(s[:, ANGLES] >= POSE_LOWER[ANGLES]) and np.all(s[:, ANGLES] <= POSE_UPPER[ANGLES])
+    np.testing.assert_allclose(np.linalg.norm(s[:, QUAT], axis=1), 1.0)
+
+
+def test_seeding_with_a_prediction_puts_it_second():
+    """With a predicted pose it is the second particle."""
+    pose, predicted = named_pose("open-palm"), named_pose("open-palm", (0.02, 0.09, 0.5))
+    s = seed_swarm(pose, 16, disturbance_amplitudes(InitConfig()), 0.3, np.random.default_rng(1), predicted=predicted)
+    np.testing.assert_allclose(s[1], predicted)
+
+
+def test_loss_fires_on_a_bad_score_or_a_model_far_from_the_blob():
+    """Lost when F exceeds loss_score or the model is farther than loss_distance_m from the blob; no blob: by score."""
+    cfg = TrackingConfig()
+    here = np.array([0.0, 0.0, 0.5])
+    assert not track_lost(cfg.loss_score - 0.01, here, here, cfg)
+    assert track_lost(cfg.loss_score + 0.01, here, here, cfg)
+    assert track_lost(0.0, here + [cfg.loss_distance_m + 0.01, 0, 0], here, cfg)
+    assert not track_lost(0.0, here + [cfg.loss_distance_m - 0.01, 0, 0], here, cfg)
+    assert not track_lost(0.0, here, None, cfg)
+
+
+def _template(model):
+    template = named_pose("open-palm", (0.0, 0.0, 0.0))
+    return template, model.forward(template).keypoints[0].mean(axis=0)
+
+
+def test_blob_placement_follows_an_elongated_blob_both_ways_fingers_up_first(model):
+    """A tilted elongated blob gives two poses along its axis, the first with the fingers up in the image."""
+    mask = np.zeros((120, 160), bool)
+    vs, us = np.mgrid[0:120, 0:160]
+    d = np.array([np.sin(0.4), -np.cos(0.4)])  # 0.4 rad clockwise from image-up
+    along, across = (us - 80) * d[0] + (vs - 60) * d[1], (us - 80) * d[1] - (vs - 60) * d[0]
+    mask[(np.abs(along) < 40) & (np.abs(across) < 10)] = True
+    centroid = np.array([0.0, 0.0, 0.5])
+    template, centre = _template(model)
+    poses = blob_poses(mask, centroid, template, centre)
+    assert len(poses) == 2
+    kp = model.forward(np.array(poses)).keypoints
+    for k in kp:  # the hand's keypoint centre sits behind the blob's centroid
+        np.testing.assert_allclose(k.mean(axis=0), centroid + [0, 0, JOINT_DEPTH_BEHIND_SKIN_M], atol=1e-9)
+    fingers = kp[:, 12, :2] - kp[:, 0, :2]  # wrist -> middle tip, image plane
+    assert fingers[0] @ d > 0 and fingers[1] @ d < 0  # up along the axis first, then the other way
+    assert abs(fingers[0] @ np.array([d[1], -d[0]])) < 0.1 * np.linalg.norm(fingers[0])
+
+
+def test_blob_placement_of_a_round_blob_is_one_upright_pose(model):
+    """A blob without a principal direction gives one pose, fingers up."""
+    vs, us = np.mgrid[0:120, 0:160]
+    mask = (us - 80) ** 2 + (vs - 60) ** 2 < 30 ** 2
+    template, centre = _template(model)
+    poses = blob_poses(mask, np.array([0.0, 0.0, 0.5]), template, centre)
+    assert len(poses) == 1
+    np.testing.assert_allclose(poses[0][QUAT], template[QUAT])
+
+
+def _observation(mask):
+    return Observation(skin=np.zeros(mask.shape, np.uint8), mask=mask, depth_mm=np.where(mask, 500.0, 0.0).astype(np.float32), hand_found=True,
+                       centroid_m=np.array([0.0, 0.0, 0.5]), bbox=(0, 0, mask.shape[1], mask.shape[0]))
+
+
+def test_forearm_cut_drops_skin_beyond_the_wrist_only():
+    """Pixels farther than the margin beyond the wrist, along wrist -> middle MCP, leave S_O and D_O."""
+    mask = np.ones((120, 160), bool)
+    keypoints = np.zeros((21, 3))
+    keypoints[:, 2] = 0.5
+    keypoints[0, :2] = [0.0, 0.0]  # wrist at the image centre
+    keypoints[9, :2] = [0.0, -0.05]  # middle MCP above it: the forearm is below
+    out = cut_forearm(_observation(mask), keypoints, K, margin_m=0.01)
+    margin_px = 0.01 * K.fx / 0.5
+    rows = np.nonzero(out.mask.any(axis=1))[0]
+    assert rows.max() == int(np.floor(K.cy + margin_px))
+    assert np.all(out.depth_mm[rows.max() + 1:] == 0) and np.all(out.depth_mm[:rows.max() + 1] == 500.0)
+
+
+def test_forearm_cut_does_nothing_when_the_hand_points_at_the_camera():
+    """With the wrist -> MCP axis shorter than 10 pixels in the image, nothing is cut."""
+    mask = np.ones((120, 160), bool)
+    keypoints = np.zeros((21, 3))
+    keypoints[:, 2] = 0.5
+    keypoints[9, 2] = 0.45  # straight towards the camera
+    obs = _observation(mask)
+    assert cut_forearm(obs, keypoints, K, margin_m=0.01) is obs
