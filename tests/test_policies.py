@@ -121,7 +121,8 @@ def test_blob_placement_of_a_round_blob_is_one_upright_pose(model):
 
 
 def _observation(mask):
-    return Observation(skin=np.zeros(mask.shape, np.uint8), mask=mask, depth_mm=np.where(mask, 500.0, 0.0).astype(np.float32), hand_found=True,
+    return Observation(skin=np.zeros(mask.shape, np.uint8), mask=mask,
+                       depth_mm=np.where(mask, 500.0, 0.0).astype(np.float32), hand_found=True,
                        centroid_m=np.array([0.0, 0.0, 0.5]), bbox=(0, 0, mask.shape[1], mask.shape[0]))
 
 
