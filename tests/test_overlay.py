@@ -12,9 +12,10 @@ import cv2
 import h5py
 import numpy as np
 import pytest
-from conftest import check_format
+from conftest import check_format, write_session
 
 from handtrack_cli.analysis import (
+    OverlayComposer,
     blend_model,
     depth_difference,
     depth_image,
@@ -25,7 +26,7 @@ from handtrack_cli.analysis import (
 from handtrack_cli.camera import Intrinsics, Roi
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
-from handtrack_cli.io import PoseRow, PosesWriter, SessionWriter
+from handtrack_cli.io import Frame, PoseRow, PosesWriter, Session, SessionWriter
 from handtrack_cli.model import HandModel
 from handtrack_cli.observe import SKIN_NON, SKIN_STRONG, SkinModel, colours_of_class
 from handtrack_cli.pose import named_pose
@@ -216,6 +217,52 @@ def test_overlay_on_egl_with_both_renderers(run, tmp_path):
     assert r.returncode == 0, r.stderr
     codec, frames = decode(out)
     assert codec == "h264" and len(frames) == 3 and frames[0].shape == (H, 3 * W, 3)
+
+
+def test_overlay_shows_the_frames_with_a_row(tmp_path):
+    """A 12-row poses.h5 of a 20-frame session gives a 12-frame video; --all-frames gives 20, --start/--end select."""
+    model = HandModel.load()
+    session = write_session(tmp_path / "session", frames=20, width=64, height=48)
+    rows = [1, 2, 3, 5, 7, 8, 10, 11, 13, 16, 18, 19]
+    attrs = {"config": json.dumps(Config().to_dict()), "session": str(session)}
+    pose = named_pose("open-palm", position_m=(0.0, 0.0, 0.6))
+    kp = model.forward(pose).keypoints[0].astype(np.float32)
+    with PosesWriter(tmp_path / "poses.h5", ("total",), attrs) as pw:
+        for i in rows:
+            pw.append(PoseRow(i, pose.astype(np.float32), kp, 0.1, np.zeros(3, np.float32), 0, {"total": 0.1}))
+    s, p = str(session), str(tmp_path / "poses.h5")
+    for extra, frames in (([], 12), (["--all-frames"], 20), (["--start", "4", "--end", "12"], 5),
+                          (["--start", "4", "--end", "12", "--all-frames"], 8)):
+        out = tmp_path / "o.mp4"
+        assert main(["-q", "render-overlay", s, p, "-o", str(out), *extra]) == 0, extra
+        assert len(decode(out)[1]) == frames, extra
+    assert main(["render-overlay", s, p, "-o", str(tmp_path / "o.mp4"), "--start", "14", "--end", "16"]) == 2
+
+
+def test_picture_of_a_depth_only_frame_and_of_a_box(run):
+    """Without a colour image the model is drawn over the grey depth; a box shows that part of the frame."""
+    root, model, poses = run
+    frame = Session(root / "session").read(0)
+    depth_only = Frame(0, None, frame.depth)
+    cfg = Config()
+    composer = OverlayComposer(model, cfg, K, (W, H), SkinModel.load())
+    try:
+        grey = composer.depth_picture(frame.depth)
+        picture = composer.picture(depth_only, poses[0])
+        kp = model.forward(poses[0]).keypoints[0]
+        u, v = np.rint(K.project((kp[0] + kp[9]) / 2)).astype(int)
+        assert int(picture[v, u, 2]) > int(picture[v, u, 0]) + 30 and grey[v, u, 0] == grey[v, u, 2]  # blue over grey
+        np.testing.assert_array_equal(picture[H // 2, W - 3], grey[H // 2, W - 3])  # untouched away from the hand
+        roi = Roi.around(K.project(kp), 0.2, (W, H), aspect=4 / 3)
+        box = composer.picture(frame, poses[0], kp, roi=roi, size=(120, 90))
+        assert box.shape == (90, 120, 3)
+        # the palm centre lands where the box's camera projects it, and the model is drawn there
+        bu, bv = np.rint(roi.camera(K, 120, 90).project((kp[0] + kp[9]) / 2)).astype(int)
+        plain = composer.picture(frame, roi=roi, size=(120, 90))
+        np.testing.assert_array_equal(plain, roi.warp(frame.rgb, 120, 90))
+        assert int(box[bv, bu, 2]) > int(plain[bv, bu, 2]) + 15
+    finally:
+        composer.close()
 
 
 def test_overlay_errors_are_one_line(run, tmp_path, capsys):

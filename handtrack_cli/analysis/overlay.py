@@ -2,11 +2,13 @@
 
 Each video frame shows, side by side:
 
-* the RGB frame with the hand model rendered in the tracked pose (a real,
-  shaded OpenGL render with the session's intrinsics) blended over it as a
-  transparent coloured overlay, optionally with the 21-keypoint skeleton;
-  the objective score in the bottom-left corner, the frame number and the
-  status at the top;
+* the RGB frame (a depth-only session: its depth image in grey) with the
+  hand model rendered in the tracked pose (a real, shaded OpenGL render with
+  the session's intrinsics) blended over it as a transparent coloured
+  overlay, optionally with the 21-keypoint skeleton; the objective score in
+  the bottom-left corner, the frame number and the status at the top
+  (:meth:`OverlayComposer.picture` draws this panel, and the pictures of
+  ``handtrack report``);
 * the depth frame with the skin mask S_O of the observation painted over it;
 * optionally (``energy``) the per-pixel depth difference
   ``min(|D_O - D_R|, tau_M2)`` whose sum is the accumulator A_delta of eq.
@@ -16,9 +18,11 @@ Each video frame shows, side by side:
   hypotheses, best first (fig. 4.1a), from the ``swarm/*`` datasets that
   ``track --save-swarm`` writes.
 
-Frames whose status is "no hand" (or bad frames, or frames without a row)
-are drawn without a model, never skipped, so the video has one frame per
-session frame. The video is H.264 in MP4 (yuv420p, even size) written with
+By default the video shows the session frames that have a row in
+``poses.h5`` (:func:`overlay_frames`; ``all_frames`` shows every frame of
+the range). Frames whose status is "no hand", bad frames and, with
+``all_frames``, frames without a row are drawn without a model, never
+skipped. The video is H.264 in MP4 (yuv420p, even size) written with
 PyAV: OpenCV's wheels cannot encode H.264 (facts.md, Video).
 """
 
@@ -323,6 +327,47 @@ class OverlayComposer:
             self.depth_renderer.close()
         self.renderer.close()
 
+    def depth_picture(self, depth_mm: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 grey image of a depth frame in mm, white at the tracking range's near end."""
+        seg = self.cfg.segment
+        return depth_image(depth_mm, seg.depth_min_m * 1e3, seg.depth_max_m * 1e3)
+
+    def background(self, frame: Frame) -> np.ndarray:
+        """(H, W, 3) uint8 RGB the model is drawn over: the frame's colour image, or for a frame without one (a
+        depth-only session) its depth in grey (:meth:`depth_picture`). A new array."""
+        return frame.rgb.copy() if getattr(frame, "rgb", None) is not None else self.depth_picture(frame.depth)
+
+    def picture(self, frame: Frame | BadFrame, pose: np.ndarray | None = None, keypoints_m: np.ndarray | None = None,
+                roi: Roi | None = None, size: tuple[int, int] | None = None) -> np.ndarray:
+        """The frame's image with the model in ``pose`` blended over it and the skeleton of ``keypoints_m``.
+
+        The image is :meth:`background` (colour, or grey depth for a
+        depth-only session); a bad frame is a dark grey panel. ``pose`` (23,)
+        draws the shaded model (skipped when None or not finite);
+        ``keypoints_m`` (21, 3) camera-frame metres draw the 21-keypoint
+        skeleton. ``roi`` (a box of the full image) shows only that box,
+        scaled onto ``size`` (w, h) pixels (:meth:`Roi.warp`) with the
+        skeleton drawn at that resolution; None shows the whole frame.
+        Returns (h, w, 3) uint8 RGB, no text.
+        """
+        w, h = self.width, self.height
+        if isinstance(frame, BadFrame):
+            image = np.full((h, w, 3), 40, dtype=np.uint8)
+        else:
+            image = self.background(frame)
+            if pose is not None and np.all(np.isfinite(pose)):
+                transforms = self.model.forward(np.asarray(pose, dtype=np.float64)[None]).primitive_transforms[0]
+                model_rgb, model_depth = self.renderer.render(self.model, transforms, color=MODEL_COLOUR)
+                image = blend_model(image, model_rgb, model_depth, self.options.alpha)
+        camera = self.intrinsics
+        if roi is not None:
+            w, h = size
+            image = roi.warp(image, w, h)
+            camera = roi.camera(self.intrinsics, w, h)
+        if keypoints_m is not None and not isinstance(frame, BadFrame):
+            draw_skeleton(image, camera.project(keypoints_m), thickness=max(1, round(h / 240)))
+        return image
+
     def compose(self, frame: Frame | BadFrame, index: int, row: dict | None,
                 swarm: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """One video frame for session frame ``index``.
@@ -337,8 +382,7 @@ class OverlayComposer:
         status = None if row is None else int(row["status"])
         draw_model = row is not None and status in (0, 2) and np.all(np.isfinite(row["pose"]))
         if isinstance(frame, BadFrame):
-            left = np.full((h, w, 3), 40, dtype=np.uint8)
-            right = left.copy()
+            right = np.full((h, w, 3), 40, dtype=np.uint8)
             observed = None
             put_text(right, "bad frame", "bottom-left")
         else:
@@ -346,16 +390,9 @@ class OverlayComposer:
             if obs.hand_found:
                 self._previous_centre = obs.centroid_m
             observed = obs.depth_mm
-            right = paint_mask(depth_image(frame.depth, cfg.segment.depth_min_m * 1e3,
-                                           cfg.segment.depth_max_m * 1e3), obs.mask)
-            left = frame.rgb.copy()
-        transforms = None
-        if draw_model:
-            transforms = self.model.forward(np.asarray(row["pose"], dtype=np.float64)[None]).primitive_transforms[0]
-            model_rgb, model_depth = self.renderer.render(self.model, transforms, color=MODEL_COLOUR)
-            left = blend_model(left, model_rgb, model_depth, self.options.alpha)
-        if self.options.keypoints and draw_model:
-            draw_skeleton(left, self.intrinsics.project(row["keypoints"]), thickness=max(1, round(h / 240)))
+            right = paint_mask(self.depth_picture(frame.depth), obs.mask)
+        left = self.picture(frame, row["pose"] if draw_model else None,
+                            row["keypoints"] if draw_model and self.options.keypoints else None)
         label = STATUS_NAMES.get(status, f"status {status}") if row is not None else "not tracked"
         put_text(left, f"frame {index:06d}  {label}", "top-left")
         if draw_model:
@@ -366,8 +403,8 @@ class OverlayComposer:
             if observed is None:
                 energy = np.zeros((h, w, 3), dtype=np.uint8)
             else:
-                rendered = (np.zeros((h, w), np.float32) if transforms is None
-                            else self.depth_renderer.render_full(transforms))
+                rendered = (np.zeros((h, w), np.float32) if not draw_model else self.depth_renderer.render_full(
+                    self.model.forward(np.asarray(row["pose"], dtype=np.float64)[None]).primitive_transforms[0]))
                 tau = cfg.objective.tau_m2_mm
                 energy = energy_image(depth_difference(observed, rendered, tau), tau)
             put_text(energy, f"min(|D_O - D_R|, {cfg.objective.tau_m2_mm:g} mm)", "bottom-left")
@@ -377,7 +414,7 @@ class OverlayComposer:
         return out
 
     def _draw_swarm(self, out: np.ndarray, frame: Frame | BadFrame, swarm) -> None:
-        """Miniatures of the hypotheses, best (lowest score) first, each over the observed RGB crop."""
+        """Miniatures of the hypotheses, best (lowest score) first, each over the observed crop (:meth:`background`)."""
         if swarm is None or isinstance(frame, BadFrame):
             return
         hyp, scores = swarm
@@ -393,7 +430,7 @@ class OverlayComposer:
                          min_size=CROP_MIN_PX)
         for slot, (p, transforms) in enumerate(zip(order, kin.primitive_transforms)):
             rgb, depth = self.renderer.render(self.model, transforms, color=MODEL_COLOUR)
-            tile = box.warp(blend_model(frame.rgb, rgb, depth, 0.7), self.tile_w, self.tile_h)
+            tile = box.warp(blend_model(self.background(frame), rgb, depth, 0.7), self.tile_w, self.tile_h)
             put_text(tile, f"{slot + 1}: {scores[p]:.3f}", "bottom-left")
             if slot == 0:
                 cv2.rectangle(tile, (0, 0), (self.tile_w - 1, self.tile_h - 1), (255, 220, 0), 1)
@@ -414,14 +451,28 @@ def rows_by_frame(poses: Poses, frames: int, path: Path) -> np.ndarray:
     return lookup
 
 
+def overlay_frames(lookup: np.ndarray, start: int, end: int, all_frames: bool = False) -> np.ndarray:
+    """(K,) int: the session frames ``start`` .. ``end - 1`` the overlay shows, in order.
+
+    ``lookup`` is :func:`rows_by_frame`'s (frames,) row per session frame (-1
+    = none). By default only frames with a poses.h5 row; ``all_frames``: every
+    frame of the range.
+    """
+    frames = np.arange(start, end, dtype=np.int64)
+    return frames if all_frames else frames[np.asarray(lookup)[start:end] >= 0]
+
+
 def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Path, start: int = 0,
                    end: int | None = None, fps: float | None = None, options: OverlayOptions = OverlayOptions(),
-                   png_dir: Path | None = None, progress=None, backend: str | None = None) -> int:
+                   png_dir: Path | None = None, progress=None, backend: str | None = None,
+                   all_frames: bool = False) -> int:
     """Write the overlay MP4 of session frames ``start`` .. ``end - 1``; returns the number of frames written.
 
-    ``progress`` wraps the frame iterator (e.g. tqdm). With ``png_dir`` every
-    frame is also saved as ``png_dir/NNNNNN.png`` (lossless). ``backend``
-    overrides the run's ``render.backend`` ('osmesa' or 'egl').
+    Only frames with a row in ``poses`` are drawn unless ``all_frames``
+    (:func:`overlay_frames`). ``progress`` wraps the frame iterator (e.g.
+    tqdm). With ``png_dir`` every frame is also saved as
+    ``png_dir/NNNNNN.png`` (lossless). ``backend`` overrides the run's
+    ``render.backend`` ('osmesa' or 'egl').
     """
     from ..model.hand import HandModel
 
@@ -434,18 +485,22 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
         raise HandtrackError(f"--fps must be > 0, got {fps}")
     cfg = run_config(poses, poses_path).override({"render.backend": backend})
     lookup = rows_by_frame(poses, n, poses_path)
+    shown = overlay_frames(lookup, start, end, all_frames)
+    if len(shown) == 0:
+        raise HandtrackError(f"no row in frames {start}..{end} (end exclusive; --all-frames draws them without "
+                             "a model)", poses_path)
     swarm = swarm_of(poses, poses_path) if options.swarm else None
     model = HandModel.from_config(cfg.hand)
     composer = OverlayComposer(model, cfg, session.intrinsics, session.size, run_skin_model(poses, cfg, poses_path),
                                options, swarm_particles=0 if swarm is None else swarm[0].shape[1])
     if png_dir is not None:
         png_dir.mkdir(parents=True, exist_ok=True)
-    frames = session.frames(range(start, end))
+    frames = session.frames(int(i) for i in shown)
     if progress is not None:
-        frames = progress(frames, end - start)
+        frames = progress(frames, len(shown))
     try:
         with H264Writer(output, *composer.size, fps=fps) as video:
-            for index, frame in zip(range(start, end), frames):
+            for index, frame in zip(shown.tolist(), frames):
                 r = int(lookup[index])
                 row = None if r < 0 else {"pose": poses.poses[r], "keypoints": poses.keypoints[r],
                                           "score": poses.score[r], "status": poses.status[r]}

@@ -20,6 +20,9 @@ from ._common import echo, progress
               help="MP4 file to write (H.264, plays in browsers).")
 @click.option("--start", type=int, default=0, show_default=True, help="First session frame.")
 @click.option("--end", type=int, default=None, help="Frame after the last one (default: the session's end).")
+@click.option("--all-frames", is_flag=True,
+              help="Every session frame of --start..--end, those without a row in POSES.h5 drawn without a model "
+                   "(default: only the frames POSES.h5 has a row for).")
 @click.option("--fps", type=float, default=None, help="Frame rate of the video (default: the session's).")
 @click.option("--keypoints", is_flag=True, help="Draw the 21-keypoint skeleton.")
 @click.option("--swarm", is_flag=True, help="A strip of the last generation's hypotheses (needs track --save-swarm).")
@@ -28,10 +31,13 @@ from ._common import echo, progress
               help="Also save every frame as DIR/NNNNNN.png.")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), default=None,
               help="OpenGL platform (default: the run's render.backend).")
-def overlay_command(session_path, poses_path, output, start, end, fps, keypoints, swarm, energy, png_dir, backend):
+def overlay_command(session_path, poses_path, output, start, end, all_frames, fps, keypoints, swarm, energy, png_dir,
+                    backend):
     """Video of POSES.h5 over SESSION: the model rendered in the tracked pose over
-    the RGB frame, the skin mask over the depth frame, the score, frame number
-    and status; frames without a hand are shown without a model."""
+    the RGB frame (a depth-only session: over its depth image), the skin mask
+    over the depth frame, the score, frame number and status. One video frame
+    per row of POSES.h5 (--all-frames: per session frame); frames without a
+    hand are shown without a model."""
     if not output.parent.is_dir():
         raise HandtrackError("no such directory for the video", output.parent)
     if output.suffix.lower() != ".mp4":
@@ -40,7 +46,8 @@ def overlay_command(session_path, poses_path, output, start, end, fps, keypoints
     poses = read_poses(poses_path)
     options = OverlayOptions(keypoints=keypoints, swarm=swarm, energy=energy)
     written = render_overlay(session, poses, poses_path, output, start, end, fps, options, png_dir,
-                             progress=lambda it, total: progress(it, total=total, desc="overlay"), backend=backend)
+                             progress=lambda it, total: progress(it, total=total, desc="overlay"), backend=backend,
+                             all_frames=all_frames)
     echo(f"wrote {output} ({written} frames)" + (f" and {png_dir}/" if png_dir else ""))
 
 
