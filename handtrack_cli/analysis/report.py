@@ -1,11 +1,30 @@
 """A self-contained HTML report of a tracking run (``handtrack report``).
 
-One page, no external resource: every plot is a matplotlib PNG embedded as
-base64. It shows the objective score and status per frame, the time per frame
-per stage and the average time per module and per optimisation phase (the
-thesis's figures 4.6 and 4.7), the keypoint error per frame and the success
-curve when ground truth exists, and a summary table (frames, fps, errors, the
-configuration the run used).
+One page, no external resource: every picture and plot is a PNG embedded as
+base64, and there is no script. In reading order it shows:
+
+* a **summary** table (frames, status, steady-state speed, score, errors,
+  session, hand model, software);
+* a **filmstrip** of evenly spaced frames: the shaded model in the tracked
+  pose and its 21-keypoint skeleton over the colour image (the grey depth
+  image for a depth-only session), cropped around the hand, status and score
+  under each; the pictures are drawn by the overlay video's own
+  :meth:`~handtrack_cli.overlay.OverlayComposer.picture`;
+* with ground truth, the **worst frames** (largest mean keypoint error), the
+  estimate beside the ground-truth skeleton, and the **accuracy** plots:
+  error per frame, error per keypoint and frame (a heatmap, with the mean per
+  keypoint beside it), the success curve;
+* the **score and status** per frame, the **keypoint trajectories** (wrist
+  and fingertips, x y z in the camera frame over time, the ground truth
+  dashed), the **time** per frame per stage with the initialisation frames
+  marked and the axis scaled to the steady state, and the average time per
+  module and per optimisation phase over the steady-state frames (the
+  thesis's figures 4.6 and 4.7);
+* folded away (``<details>``): the configuration as TOML, the hand model and
+  the skin model as tables, the per-keypoint numbers.
+
+Sections that need ground truth (or the session's images) say so in one line
+when it is missing.
 """
 
 from __future__ import annotations
@@ -14,24 +33,47 @@ import base64
 import html
 import io
 import json
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from ..io.poses import STATUS_NAMES, Poses
+from ..config import Config, from_dict, to_toml
+from ..errors import ConfigError
+from ..io.poses import STATUS_NAMES, STATUS_REINITIALISED, STATUS_TRACKED, Poses
+from ..io.truth import GroundTruth
+from ..pose import KEYPOINT_NAMES, POSE_NAMES
 from .evaluate import (
     Evaluation,
     frames_per_second,
+    keypoint_errors,
+    match_frames,
     plot_success_curve,
     pyplot,
+    seconds_per_frame,
     status_counts,
+    tracked_mask,
 )
+
 
 #: Stages outside the optimisation (figure 4.6 of the thesis), in pipeline order.
 MODULE_STAGES = ("load", "preprocess", "skin", "isolate")
 #: Phases of the optimisation (figure 4.7): forward kinematics, rendering, the objective, the swarm update.
 PHASE_STAGES = ("kinematics", "render", "objective", "optimise")
 STATUS_COLOURS = {0: "#2ca02c", 1: "#7f7f7f", 2: "#ff7f0e", 3: "#d62728"}
+#: Pictures of the filmstrip, evenly spaced over the rows of poses.h5.
+FILMSTRIP_FRAMES = 8
+#: Worst frames shown when ground truth exists.
+WORST_FRAMES = 4
+#: Size of one picture (width, height) in pixels, and the padding of the box around the hand (fraction of its size).
+PICTURE_SIZE = (320, 240)
+PICTURE_PADDING = 0.35
+#: Keypoints whose trajectories are plotted, and their colours (the skeleton's finger colours; the wrist black).
+TRAJECTORY_KEYPOINTS = ("wrist", "thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip")
+TRAJECTORY_COLOURS = ("#222222", "#e03c3c", "#d9a300", "#3aa63a", "#2f86e0", "#a050e0")
+#: The plots of the accuracy section (they need ground truth), in page order.
+ACCURACY_PLOTS = ("error", "joints", "success")
 
 
 @dataclass
@@ -43,6 +85,82 @@ class Plot:
     png: bytes
     caption: str = ""
 
+
+@dataclass
+class Picture:
+    """One picture of a frame: ``png`` bytes, ``caption`` lines shown under it, ``alt`` text."""
+
+    png: bytes
+    caption: list[str]
+    alt: str
+
+
+@dataclass
+class FramePictures:
+    """The pictures of the report: ``filmstrip`` (one per frame), ``worst`` (estimate, ground truth) pairs.
+
+    ``note`` says in one line why there are none (no session, ...), else is empty.
+    """
+
+    filmstrip: list[Picture] = field(default_factory=list)
+    worst: list[tuple[Picture, Picture]] = field(default_factory=list)
+    note: str = ""
+
+
+# ---------------------------------------------------------------------------
+# Which frames: steady state, initialisation, errors per keypoint
+# ---------------------------------------------------------------------------
+
+def initialisation_rows(status: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows searched from scratch (status re-initialised: the first frame, and after a loss)."""
+    return np.asarray(status) == STATUS_REINITIALISED
+
+
+def steady_rows(status: np.ndarray) -> np.ndarray:
+    """(N,) bool: rows tracked from the previous frame's pose (status tracked), the tracker's steady state."""
+    return np.asarray(status) == STATUS_TRACKED
+
+
+def joint_errors(poses: Poses, truth: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
+    """The error of every keypoint of every evaluated row: ``(rows (T,) int, errors (T, 21) mm)``.
+
+    Rows are those of ``poses`` with status tracked or re-initialised whose
+    frame has ground truth with at least one known keypoint, in frame order;
+    an unknown ground-truth keypoint is NaN (as :func:`~handtrack_cli.evaluate.evaluate`).
+    """
+    pr, tr = match_frames(poses.frame_index, truth.frame_index)
+    ok = tracked_mask(np.asarray(poses.status)[pr])
+    pr, tr = pr[ok], tr[ok]
+    errors = keypoint_errors(np.asarray(poses.keypoints)[pr], np.asarray(truth.keypoints)[tr])
+    known = np.isfinite(errors).any(axis=1)
+    return pr[known], errors[known]
+
+
+def truth_by_row(poses: Poses, truth: GroundTruth) -> np.ndarray:
+    """(N, 21, 3) metres: the ground-truth keypoints of each row's frame, NaN where there is none."""
+    out = np.full((len(poses), 21, 3), np.nan)
+    pr, tr = match_frames(poses.frame_index, truth.frame_index)
+    out[pr] = np.asarray(truth.keypoints, dtype=np.float64)[tr]
+    return out
+
+
+def filmstrip_rows(n: int, count: int = FILMSTRIP_FRAMES) -> np.ndarray:
+    """(<= count,) int: rows 0 .. n - 1 evenly spaced, the first and the last included."""
+    if n <= 0 or count <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.rint(np.linspace(0, n - 1, min(count, n))).astype(np.int64))
+
+
+def worst_rows(rows: np.ndarray, errors: np.ndarray, count: int = WORST_FRAMES) -> np.ndarray:
+    """(<= count,) int: the ``rows`` with the largest mean keypoint error (``errors`` (T, 21) mm), worst first."""
+    mean = np.nanmean(errors, axis=1) if len(errors) else np.zeros(0)
+    order = np.argsort(-mean, kind="stable")[:max(count, 0)]
+    return np.asarray(rows)[order]
+
+
+# ---------------------------------------------------------------------------
+# Plots (matplotlib, Agg; PNG bytes)
+# ---------------------------------------------------------------------------
 
 def figure_png(fig) -> bytes:
     """A matplotlib figure as PNG bytes (the figure is closed)."""
@@ -90,10 +208,30 @@ def unattributed_seconds(timing: dict[str, np.ndarray]) -> np.ndarray | None:
     return np.clip(np.asarray(timing["total"], dtype=np.float64) - named, 0.0, None)
 
 
-def plot_stage_times(frame_index: np.ndarray, timing: dict[str, np.ndarray]) -> bytes:
-    """Milliseconds per frame in each stage, stacked, with ``total`` as a line. ``timing``: stage -> (N,) seconds."""
+def steady_time_limit_ms(totals_ms: np.ndarray, initialising: np.ndarray) -> float | None:
+    """The time axis's top, ms: 1.15 x the slowest steady-state frame, None when no initialisation frame is slower.
+
+    ``totals_ms`` (N,) time per frame, ``initialising`` (N,) bool. None (let
+    the axis fit everything) when there is no steady-state frame.
+    """
+    totals_ms = np.asarray(totals_ms, dtype=np.float64)
+    steady = totals_ms[~np.asarray(initialising, dtype=bool) & np.isfinite(totals_ms)]
+    if steady.size == 0 or not np.isfinite(totals_ms).any():
+        return None
+    top = 1.15 * float(steady.max())
+    return top if np.nanmax(totals_ms) > top else None
+
+
+def plot_stage_times(frame_index: np.ndarray, timing: dict[str, np.ndarray], status: np.ndarray) -> bytes:
+    """Milliseconds per frame in each stage, stacked, ``total`` as a line; initialisation frames shaded.
+
+    ``timing``: stage -> (N,) seconds; ``status`` (N,). The axis is scaled to
+    the steady state (:func:`steady_time_limit_ms`): an initialisation frame
+    beyond it is cut and its total written at the top.
+    """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.8))
+    frame_index = np.asarray(frame_index)
     stages = stage_order(timing)
     layers = [1000.0 * np.asarray(timing[s], dtype=np.float64) for s in stages]
     labels = list(stages)
@@ -101,10 +239,24 @@ def plot_stage_times(frame_index: np.ndarray, timing: dict[str, np.ndarray]) -> 
     if rest is not None and rest.any():
         layers.append(1000.0 * rest)
         labels.append("other")
+    init = initialisation_rows(status)
+    per_frame = seconds_per_frame(timing)
+    totals_ms = 1000.0 * per_frame if per_frame is not None else np.zeros(len(frame_index))
     if layers and len(frame_index):
-        ax.stackplot(frame_index, *layers, labels=labels, alpha=0.85)
+        ax.stackplot(frame_index, *layers, labels=labels, alpha=0.85, step="mid")
     if "total" in timing and len(frame_index):
-        ax.plot(frame_index, 1000.0 * np.asarray(timing["total"]), color="k", lw=0.8, label="total")
+        ax.step(frame_index, totals_ms, where="mid", color="k", lw=0.8, label="total")
+    for k, f in enumerate(frame_index[init]):
+        ax.axvspan(f - 0.5, f + 0.5, color="#ff7f0e", alpha=0.25, lw=0, label="initialisation" if k == 0 else None)
+    top = steady_time_limit_ms(totals_ms, init) if len(frame_index) else None
+    if top is not None:
+        ax.set_ylim(0, top)
+        cut = np.flatnonzero(totals_ms > top)
+        for i in cut[:12]:
+            ax.annotate(f"{totals_ms[i] / 1000:.2f} s", (frame_index[i], top), xytext=(3, -3),
+                        textcoords="offset points", ha="left", va="top", fontsize=8, color="#a04000")
+    else:
+        ax.set_ylim(bottom=0)
     ax.set_xlabel("frame")
     ax.set_ylabel("time (ms)")
     ax.set_title("time per frame per stage")
@@ -114,11 +266,21 @@ def plot_stage_times(frame_index: np.ndarray, timing: dict[str, np.ndarray]) -> 
     return figure_png(fig)
 
 
-def plot_mean_times(timing: dict[str, np.ndarray], stages: list[str], title: str) -> bytes:
-    """Horizontal bars of the mean milliseconds per frame of each of ``stages`` (as figures 4.6 and 4.7)."""
+def plot_mean_times(timing: dict[str, np.ndarray], stages: list[str], title: str, rows: np.ndarray | None = None
+                    ) -> bytes:
+    """Horizontal bars of the mean milliseconds per frame of each of ``stages`` (as figures 4.6 and 4.7).
+
+    ``rows`` (N,) bool selects the frames averaged (default all).
+    """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 0.5 + 0.45 * max(len(stages), 1)))
-    means = [1000.0 * float(np.mean(timing[s])) if len(timing[s]) else 0.0 for s in stages]
+
+    def mean_ms(values):
+        v = np.asarray(values, dtype=np.float64)
+        v = v if rows is None else v[rows]
+        return 1000.0 * float(np.mean(v)) if len(v) else 0.0
+
+    means = [mean_ms(timing[s]) for s in stages]
     y = np.arange(len(stages))
     ax.barh(y, means, color="#1f77b4")
     ax.set_yticks(y, stages)
@@ -146,32 +308,200 @@ def plot_frame_errors(ev: Evaluation) -> bytes:
     return figure_png(fig)
 
 
-def build_plots(poses: Poses, evaluation: Evaluation | None) -> list[Plot]:
-    """Every figure of the report for a tracking result (and its evaluation, if ground truth exists)."""
-    plots = [Plot("score", "Score and status per frame", plot_score_status(poses.frame_index, poses.score,
-                                                                          poses.status),
-                  "Objective F of the chosen hypothesis (lower is better); the strip shows each frame's status.")]
+def plot_joint_errors(frame_index: np.ndarray, errors: np.ndarray) -> bytes:
+    """Heatmap of the error (mm) of each keypoint (rows) in each evaluated frame (columns), the mean and median
+    per keypoint beside it. ``frame_index`` (T,), ``errors`` (T, 21) mm (NaN = unknown)."""
+    plt = pyplot()
+    fig, (heat, bars) = plt.subplots(1, 2, figsize=(9, 5.2), sharey=True, gridspec_kw={"width_ratios": [3, 1]})
+    errors = np.asarray(errors, dtype=np.float64)
+    finite = errors[np.isfinite(errors)]
+    vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
+    f = np.asarray(frame_index)
+    extent = (f[0] - 0.5, f[-1] + 0.5, len(KEYPOINT_NAMES) - 0.5, -0.5) if len(f) else None
+    image = heat.imshow(errors.T, aspect="auto", cmap="magma_r", vmin=0, vmax=max(vmax, 1e-6),
+                        interpolation="nearest", extent=extent)
+    heat.set_yticks(np.arange(len(KEYPOINT_NAMES)), [n.replace("_", " ") for n in KEYPOINT_NAMES], fontsize=7)
+    heat.set_xlabel("frame")
+    heat.set_title("error per keypoint and frame (mm)")
+    fig.colorbar(image, ax=heat, fraction=0.04, pad=0.02)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a keypoint never known: NaN, no bar
+        mean, median = np.nanmean(errors, axis=0), np.nanmedian(errors, axis=0)
+    y = np.arange(len(KEYPOINT_NAMES))
+    bars.barh(y, np.nan_to_num(mean), color="#1f77b4", label="mean")
+    bars.plot(median, y, "|", color="k", ms=9, mew=1.5, label="median")
+    bars.set_xlabel("error (mm)")
+    bars.set_title("per keypoint")
+    bars.grid(True, axis="x", alpha=0.3)
+    bars.legend(fontsize=7, loc="lower right")
+    return figure_png(fig)
+
+
+def plot_trajectories(frame_index: np.ndarray, keypoints_m: np.ndarray, status: np.ndarray,
+                      truth_m: np.ndarray | None = None) -> bytes:
+    """x, y and z (camera frame, mm) of the wrist and the fingertips over the frames, the ground truth dashed.
+
+    ``keypoints_m`` (N, 21, 3) estimated, metres; ``status`` (N,): rows not
+    tracked are gaps; ``truth_m`` (N, 21, 3) the ground truth of each row's
+    frame (NaN where none) or None.
+    """
+    plt = pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.6), sharex=True)
+    f = np.asarray(frame_index)
+    est = np.where(tracked_mask(status)[:, None, None], np.asarray(keypoints_m, dtype=np.float64), np.nan) * 1000.0
+    for axis, (ax, name) in enumerate(zip(axes, ("x", "y", "z"))):
+        for name_k, colour in zip(TRAJECTORY_KEYPOINTS, TRAJECTORY_COLOURS):
+            k = KEYPOINT_NAMES.index(name_k)
+            ax.plot(f, est[:, k, axis], color=colour, lw=1.2, label=name_k.replace("_", " ") if axis == 0 else None)
+            if truth_m is not None:
+                ax.plot(f, 1000.0 * np.asarray(truth_m)[:, k, axis], color=colour, lw=0.9, ls="--", alpha=0.8)
+        ax.set_ylabel(f"{name} (mm)")
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title("keypoint trajectories, camera frame" + (" (dashed: ground truth)" if truth_m is not None
+                                                                 else ""))
+    axes[-1].set_xlabel("frame")
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    return figure_png(fig)
+
+
+def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth | None = None) -> list[Plot]:
+    """Every figure of the report for a tracking result (and its evaluation and ground truth, if there are)."""
+    plots = []
+    if evaluation is not None and evaluation.evaluated:
+        plots.append(Plot("error", "Keypoint error per frame", plot_frame_errors(evaluation),
+                          "Frames with status tracked or re-initialised and known ground truth."))
+        if truth is not None:
+            rows, errors = joint_errors(poses, truth)
+            if len(rows):
+                plots.append(Plot("joints", "Error per keypoint", plot_joint_errors(poses.frame_index[rows], errors),
+                                  "Left: the error of each keypoint in each evaluated frame; right: its mean (bar) "
+                                  "and median (tick) over those frames."))
+        fig = plot_success_curve({"tracked": evaluation})
+        plots.append(Plot("success", "Success curve", figure_png(fig),
+                          "Fraction of frames whose largest keypoint error is within each threshold."))
+    plots.append(Plot("score", "Score and status per frame", plot_score_status(poses.frame_index, poses.score,
+                                                                              poses.status),
+                      "Objective F of the chosen hypothesis (lower is better); the strip shows each frame's status."))
+    if len(poses):
+        plots.append(Plot("trajectories", "Keypoint trajectories",
+                          plot_trajectories(poses.frame_index, poses.keypoints, poses.status,
+                                            None if truth is None else truth_by_row(poses, truth)),
+                          "Wrist and fingertips in the camera frame (x right, y down, z forward from the camera); "
+                          "gaps are frames without a tracked pose."))
     if poses.timing:
-        plots.append(Plot("timing", "Time per frame per stage", plot_stage_times(poses.frame_index, poses.timing),
-                          "Seconds each stage took per frame, stacked; 'other' is total minus the named stages."))
+        init, steady = initialisation_rows(poses.status), steady_rows(poses.status)
+        plots.append(Plot("timing", "Time per frame per stage",
+                          plot_stage_times(poses.frame_index, poses.timing, poses.status),
+                          f"Milliseconds each stage took per frame, stacked; 'other' is total minus the named "
+                          f"stages. Shaded: the {int(init.sum())} initialisation frame(s) (searched from scratch "
+                          "with the wider initial swarm); the axis is scaled to the steady state and a frame "
+                          "beyond it is labelled with its time."))
+        rows = steady if steady.any() else None
+        scope = (f"over the {int(steady.sum())} steady-state (tracked) frames, initialisation excluded"
+                 if steady.any() else "over every frame (none was tracked from the previous frame)")
         modules = [s for s in stage_order(poses.timing) if s not in PHASE_STAGES]
         phases = [s for s in PHASE_STAGES if s in poses.timing]
         if modules:
             plots.append(Plot("modules", "Average time per frame per module",
-                              plot_mean_times(poses.timing, modules, "average time per module, except optimisation"),
-                              "As figure 4.6 of the thesis."))
+                              plot_mean_times(poses.timing, modules, "average time per module, except optimisation",
+                                              rows), f"As figure 4.6 of the thesis, {scope}."))
         if phases:
             plots.append(Plot("phases", "Average time per frame per optimisation phase",
-                              plot_mean_times(poses.timing, phases, "average time per phase of optimisation"),
-                              "As figure 4.7 of the thesis."))
-    if evaluation is not None and evaluation.evaluated:
-        plots.append(Plot("error", "Keypoint error per frame", plot_frame_errors(evaluation),
-                          "Frames with status tracked or re-initialised and known ground truth."))
-        fig = plot_success_curve({"tracked": evaluation})
-        plots.append(Plot("success", "Success curve", figure_png(fig),
-                          "Fraction of frames whose largest keypoint error is within each threshold."))
+                              plot_mean_times(poses.timing, phases, "average time per phase of optimisation", rows),
+                              f"As figure 4.7 of the thesis, {scope}."))
     return plots
 
+
+# ---------------------------------------------------------------------------
+# Pictures of frames (the overlay's composer)
+# ---------------------------------------------------------------------------
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """(H, W, 3) uint8 RGB as PNG bytes."""
+    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise ValueError("cannot encode PNG")
+    return data.tobytes()
+
+
+def row_caption(poses: Poses, r: int, errors_mm: np.ndarray | None = None) -> list[str]:
+    """Caption lines of row ``r``: frame and status, score, and with ``errors_mm`` (21,) its keypoint errors."""
+    status = int(poses.status[r])
+    lines = [f"frame {int(poses.frame_index[r])} · {STATUS_NAMES.get(status, f'status {status}')}"]
+    if np.isfinite(poses.score[r]) and status in (STATUS_TRACKED, STATUS_REINITIALISED):
+        lines.append(f"F = {float(poses.score[r]):.4f}")
+    if errors_mm is not None and np.isfinite(errors_mm).any():
+        k = int(np.nanargmax(errors_mm))
+        lines.append(f"error {np.nanmean(errors_mm):.1f} mm mean, {errors_mm[k]:.1f} mm max "
+                     f"({KEYPOINT_NAMES[k].replace('_', ' ')})")
+    return lines
+
+
+def frame_pictures(poses: Poses, session, cfg: Config, skin_model, truth: GroundTruth | None = None,
+                   filmstrip: int = FILMSTRIP_FRAMES, worst: int = WORST_FRAMES,
+                   size: tuple[int, int] = PICTURE_SIZE) -> FramePictures:
+    """The filmstrip and the worst frames of a run over its ``session`` (a :class:`~handtrack_cli.io.Session`).
+
+    Each picture is :meth:`OverlayComposer.picture`: the model in the row's
+    pose and the estimated skeleton over the frame's image, cropped to the
+    box around the keypoints (estimate and ground truth), ``size`` pixels;
+    the worst frames' ground-truth picture shows the ground-truth skeleton
+    over the same box. Rows whose frame is not in the session are left out.
+    """
+    from ..camera import Roi
+    from ..model import HandModel
+    from .overlay import OverlayComposer
+
+    n = len(session)
+    inside = (poses.frame_index >= 0) & (poses.frame_index < n)
+    truth_kp = truth_by_row(poses, truth) if truth is not None else None
+    per_row_errors = {}
+    worst_list = np.zeros(0, dtype=np.int64)
+    if truth is not None:
+        rows, errors = joint_errors(poses, truth)
+        per_row_errors = dict(zip(rows.tolist(), errors))
+        keep = inside[rows] if len(rows) else np.zeros(0, bool)
+        worst_list = worst_rows(rows[keep], errors[keep], worst)
+    strip = np.flatnonzero(inside)[filmstrip_rows(int(inside.sum()), filmstrip)]
+    model = HandModel.from_config(cfg.hand)
+    composer = OverlayComposer(model, cfg, session.intrinsics, session.size, skin_model)
+    out = FramePictures()
+    try:
+        def draw(r: int, with_model: bool, keypoints: np.ndarray | None, box: Roi) -> np.ndarray:
+            frame = next(session.frames([int(poses.frame_index[r])]))
+            tracked = int(poses.status[r]) in (STATUS_TRACKED, STATUS_REINITIALISED)
+            pose = poses.poses[r] if with_model and tracked else None
+            shown = keypoints if (keypoints is not None and (tracked or not with_model)) else None
+            return composer.picture(frame, pose, shown, roi=box, size=size)
+
+        def box_of(r: int) -> Roi:
+            points = [poses.keypoints[r]] if int(poses.status[r]) in (STATUS_TRACKED, STATUS_REINITIALISED) else []
+            if truth_kp is not None:
+                points.append(truth_kp[r])
+            uv = session.intrinsics.project(np.concatenate(points)) if points else np.zeros((0, 2))
+            return Roi.around(uv, PICTURE_PADDING, session.size, aspect=size[0] / size[1])
+
+        for r in strip.tolist():
+            image = draw(r, True, poses.keypoints[r], box_of(r))
+            out.filmstrip.append(Picture(png_bytes(image), row_caption(poses, r, per_row_errors.get(r)),
+                                         f"frame {int(poses.frame_index[r])}: the model over the image"))
+        for r in worst_list.tolist():
+            box = box_of(r)
+            estimate = draw(r, True, poses.keypoints[r], box)
+            actual = draw(r, False, truth_kp[r], box)
+            caption = row_caption(poses, r, per_row_errors.get(r))
+            out.worst.append((Picture(png_bytes(estimate), ["estimate", *caption],
+                                      f"frame {int(poses.frame_index[r])}: estimate"),
+                              Picture(png_bytes(actual), ["ground truth", f"frame {int(poses.frame_index[r])}"],
+                                      f"frame {int(poses.frame_index[r])}: ground truth")))
+    finally:
+        composer.close()
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Tables
+# ---------------------------------------------------------------------------
 
 def _fmt(value, unit: str = "", digits: int = 1) -> str:
     if value is None:
@@ -179,17 +509,59 @@ def _fmt(value, unit: str = "", digits: int = 1) -> str:
     return f"{value:.{digits}f}{unit}"
 
 
-def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | None) -> list[tuple[str, str]]:
-    """(label, value) rows of the summary table."""
+def _json_attr(poses: Poses, key: str):
+    """The attribute ``key`` parsed as JSON; None when absent or not JSON."""
+    text = poses.attrs.get(key, "")
+    try:
+        return json.loads(text) if text else None
+    except (TypeError, ValueError):
+        return None
+
+
+def hand_model_summary(poses: Poses) -> str:
+    """One line about the run's hand model (name, handedness, scale), from its ``hand_model`` attribute."""
+    model = _json_attr(poses, "hand_model")
+    if not isinstance(model, dict):
+        text = str(poses.attrs.get("hand_model", "") or "not recorded")
+        return text if len(text) <= 120 else text[:117] + "..."
+    parts = [str(model.get("name") or model.get("source") or "hand model"), str(model.get("handedness", "?")),
+             f"scale {model.get('hand_scale', 1.0):g}"]
+    scales = model.get("finger_scales") or {}
+    changed = {k: v for k, v in scales.items() if v != 1.0}
+    if changed:
+        parts.append("finger scales " + ", ".join(f"{k} {v:g}" for k, v in changed.items()))
+    return "; ".join(parts)
+
+
+def speed_rows(poses: Poses) -> list[tuple[str, str]]:
+    """Summary rows about speed: the steady state's frames per second and the initialisation's time."""
+    per_frame = seconds_per_frame(poses.timing)
+    if per_frame is None or not len(poses):
+        return [("speed", "no timings recorded")]
+    init, steady = initialisation_rows(poses.status), steady_rows(poses.status)
+    rows = []
+    if steady.any():
+        ms = 1000.0 * float(np.mean(per_frame[steady]))
+        rows.append(("steady state", f"{1000.0 / ms:.2f} frames/s ({ms:.0f} ms per tracked frame, "
+                                     f"{int(steady.sum())} frames)"))
+    if init.any():
+        rows.append(("initialisation", f"{float(np.mean(per_frame[init])):.2f} s per frame "
+                                       f"({int(init.sum())} frame{'s' if init.sum() != 1 else ''})"))
     fps = frames_per_second(poses.timing)
+    rows.append(("whole run", f"{_fmt(fps, ' frames/s', 2)} ({float(np.nansum(per_frame)):.1f} s for "
+                              f"{len(poses)} frames)"))
+    return rows
+
+
+def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | None) -> list[tuple[str, str]]:
+    """(label, value) rows of the summary table, each value one short line."""
     counts = status_counts(poses.status)
     rows = [
         ("frames", f"{len(poses)}" + (f" ({int(poses.frame_index[0])}-{int(poses.frame_index[-1])})" if len(poses)
                                       else "")),
         ("status", ", ".join(f"{n} {name}" for name, n in counts.items()) or "none"),
-        ("frames per second", _fmt(fps, digits=3)),
-        ("time per frame", _fmt(None if not fps else 1000.0 / fps, " ms")),
-        ("mean score", _fmt(float(np.mean(poses.score)) if len(poses) else None, digits=4)),
+        *speed_rows(poses),
+        ("mean score", _fmt(float(np.nanmean(poses.score)) if np.isfinite(poses.score).any() else None, digits=4)),
     ]
     if evaluation is None:
         rows.append(("ground truth", "none"))
@@ -200,11 +572,14 @@ def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | 
             ("mean error", _fmt(evaluation.mean_mm, " mm")),
             ("median error", _fmt(evaluation.median_mm, " mm")),
             ("fingertip mean error", _fmt(evaluation.fingertip_mean_mm, " mm")),
-            ("success curve area (0-80 mm)", _fmt(evaluation.success_area, digits=3)),
-            ("jitter on still ground truth", _fmt(evaluation.jitter_mm, " mm", 2)
-             + f" ({evaluation.still_pairs} frame pairs)"),
+            ("success curve area", _fmt(evaluation.success_area, digits=3) + " (thresholds 0-80 mm)"),
+            ("jitter", _fmt(evaluation.jitter_mm, " mm", 2)
+             + f" (on still ground truth, {evaluation.still_pairs} frame pairs)"),
         ]
-    for key in ("session", "hand_model", "software_version", "created"):
+    if "session" in poses.attrs:
+        rows.append(("session", str(poses.attrs["session"])))
+    rows.append(("hand model", hand_model_summary(poses)))
+    for key in ("software_version", "created"):
         if key in poses.attrs:
             rows.append((key.replace("_", " "), str(poses.attrs[key])))
     return rows
@@ -228,19 +603,90 @@ def config_rows(poses: Poses) -> list[tuple[str, str]]:
     return rows
 
 
-def _table(rows: list[tuple[str, str]], css: str) -> str:
-    body = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
-    return f'<table class="{css}">\n{body}\n</table>'
+def config_toml(poses: Poses) -> str | None:
+    """The run's configuration as commented TOML (:func:`~handtrack_cli.config.to_toml`); None when the
+    ``config`` attribute is not a configuration this version reads."""
+    tree = _json_attr(poses, "config")
+    if not isinstance(tree, dict):
+        return None
+    try:
+        return to_toml(from_dict(tree, "config attribute"))
+    except ConfigError:
+        return None
 
 
-_CSS = """
-body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1000px; color: #222; }
-h1 { font-size: 1.5em; } h2 { font-size: 1.15em; margin-top: 1.6em; }
-table { border-collapse: collapse; margin: 0.5em 0; }
-th, td { text-align: left; padding: 2px 12px 2px 0; border-bottom: 1px solid #eee; font-size: 0.9em; }
-th { font-weight: 600; } table.config td { font-family: monospace; }
-figure { margin: 1em 0; } figure img { max-width: 100%; } figcaption { font-size: 0.85em; color: #555; }
-"""
+def _flatten(tree, prefix: str = "") -> list[tuple[str, str]]:
+    """Rows ``a.b.c`` -> value of a nested dict; lists of numbers on one short line."""
+    rows = []
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += _flatten(value, name + ".")
+        elif isinstance(value, list) and all(isinstance(v, (int, float)) for v in value):
+            rows.append((name, "[" + ", ".join(f"{v:g}" for v in value) + "]"))
+        else:
+            rows.append((name, value if isinstance(value, str) else json.dumps(value)))
+    return rows
+
+
+def hand_model_rows(poses: Poses) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    """(description rows, pose-limit rows) of the ``hand_model`` attribute; both empty when it is not JSON."""
+    model = _json_attr(poses, "hand_model")
+    if not isinstance(model, dict):
+        return [], []
+    rows = [(k, str(model[k])) for k in ("name", "source", "handedness") if k in model]
+    rows.append(("hand scale", f"{model.get('hand_scale', 1.0):g}"))
+    if model.get("finger_scales"):
+        rows.append(("finger length scales", ", ".join(f"{k} {v:g}" for k, v in model["finger_scales"].items())))
+    if "dip_per_pip" in model:
+        rows.append(("DIP / PIP flexion", f"{model['dip_per_pip']:.3f} (eq. 3.15)"))
+    primitives = model.get("primitives") or []
+    if primitives:
+        kinds = [p.get("kind", "?") for p in primitives]
+        rows.append(("primitives", f"{len(primitives)}: " + ", ".join(f"{kinds.count(k)} {k}s"
+                                                                      for k in sorted(set(kinds)))))
+    dims = model.get("dimensions") or {}
+    rows += _flatten({k: v for k, v in dims.items() if k != "name"})
+    limits = []
+    lower, upper = model.get("lower") or [], model.get("upper") or []
+    for name, lo, hi in list(zip(POSE_NAMES, lower, upper))[7:]:  # the 16 joint angles (quaternion, position free)
+        if lo is None and hi is None:
+            continue
+        lo_deg = "-inf" if lo is None else f"{np.degrees(lo):.0f}"
+        hi_deg = "inf" if hi is None else f"{np.degrees(hi):.0f}"
+        limits.append((name, f"{lo_deg} .. {hi_deg} deg"))
+    return rows, limits
+
+
+def _dataset_label(dataset) -> str:
+    """A skin data set entry of formats.md 4 in a few words: ``name (N images)``."""
+    if not isinstance(dataset, dict):
+        return str(dataset)
+    extra = [f"{dataset[k]} {k}" for k in ("images", "pixels") if dataset.get(k)]
+    return str(dataset.get("name", "?")) + (f" ({', '.join(extra)})" if extra else "")
+
+
+def skin_model_rows(poses: Poses) -> list[tuple[str, str]]:
+    """Rows of the ``skin_model`` attribute (formats.md 4); empty when it is not JSON."""
+    skin = _json_attr(poses, "skin_model")
+    if not isinstance(skin, dict) or not skin:
+        return []
+    rows = []
+    if "source" in skin:
+        rows.append(("source", str(skin["source"])))
+    if "color_space" in skin:
+        rows.append(("colour space", f"{skin['color_space']} (BT.601)"))
+    if "mean" in skin:
+        rows.append(("mean (U, V)", ", ".join(f"{v:.3f}" for v in skin["mean"])))
+    if "covariance" in skin:
+        rows.append(("covariance", " ; ".join(", ".join(f"{v:.3f}" for v in row) for row in skin["covariance"])))
+    for key in ("samples", "strong_probability", "weak_probability"):
+        if key in skin:
+            rows.append((key.replace("_", " "), str(skin[key])))
+    if skin.get("datasets"):
+        rows.append(("fitted on", ", ".join(_dataset_label(d) for d in skin["datasets"])))
+    rows += [(f"evaluation {k}", v) for k, v in _flatten(skin.get("evaluation") or {})]
+    return rows
 
 
 def joint_rows(evaluation: Evaluation | None) -> list[tuple[str, str]]:
@@ -251,28 +697,136 @@ def joint_rows(evaluation: Evaluation | None) -> list[tuple[str, str]]:
             for name, mean in evaluation.per_joint_mean_mm.items()]
 
 
-def render_html(title: str, plots: list[Plot], summary: list[tuple[str, str]],
-                config: list[tuple[str, str]], joints: list[tuple[str, str]] = ()) -> str:
-    """The report page: summary table, every plot as an embedded PNG, per-joint errors, the configuration."""
-    figures = []
-    for p in plots:
-        data = base64.b64encode(p.png).decode("ascii")
-        figures.append(f'<h2>{html.escape(p.title)}</h2>\n<figure id="plot-{p.key}">'
-                       f'<img alt="{html.escape(p.title)}" src="data:image/png;base64,{data}">'
-                       f"<figcaption>{html.escape(p.caption)}</figcaption></figure>")
+# ---------------------------------------------------------------------------
+# The page
+# ---------------------------------------------------------------------------
+
+_CSS = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1000px; padding: 0 1em; color: #222; }
+h1 { font-size: 1.5em; margin-bottom: 0.2em; } h2 { font-size: 1.2em; margin-top: 1.8em; }
+h3 { font-size: 1em; margin: 1.2em 0 0.3em; }
+p.path { margin-top: 0; color: #555; overflow-wrap: anywhere; }
+p.note { color: #555; font-style: italic; }
+table { border-collapse: collapse; margin: 0.5em 0; }
+th, td { text-align: left; vertical-align: top; padding: 2px 14px 2px 0; border-bottom: 1px solid #eee;
+         font-size: 0.9em; }
+th { font-weight: 600; white-space: nowrap; } td { overflow-wrap: anywhere; }
+table.limits td, table.model td { font-family: monospace; }
+figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; }
+figcaption { font-size: 0.85em; color: #555; }
+.strip { display: grid; grid-template-columns: repeat(4, minmax(0, 1fr)); gap: 10px; }
+.strip figure, .pair figure { margin: 0; }
+.strip img, .pair img { width: 100%; display: block; image-rendering: pixelated; border-radius: 2px; }
+.strip figcaption, .pair figcaption { font-size: 0.8em; line-height: 1.3; margin-top: 3px; }
+.pairs { display: grid; grid-template-columns: repeat(2, minmax(0, 1fr)); gap: 14px 22px; }
+.pair { display: grid; grid-template-columns: 1fr 1fr; gap: 6px; }
+details { margin: 0.6em 0; } summary { cursor: pointer; font-weight: 600; }
+pre { background: #f6f6f6; padding: 0.6em; font-size: 0.8em; white-space: pre-wrap; overflow-wrap: anywhere; }
+"""
+
+
+def _table(rows: list[tuple[str, str]], css: str) -> str:
+    body = "\n".join(f"<tr><th>{html.escape(str(k))}</th><td>{html.escape(str(v))}</td></tr>" for k, v in rows)
+    return f'<table class="{css}">\n{body}\n</table>'
+
+
+def _img(png: bytes, alt: str) -> str:
+    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">'
+
+
+def _picture(p: Picture, css_id: str = "") -> str:
+    caption = "<br>".join(html.escape(line) for line in p.caption)
+    ident = f' id="{css_id}"' if css_id else ""
+    return f"<figure{ident}>{_img(p.png, p.alt)}<figcaption>{caption}</figcaption></figure>"
+
+
+def _note(text: str) -> str:
+    return f'<p class="note">{html.escape(text)}</p>'
+
+
+def _plot(p: Plot, heading: str = "h3") -> str:
+    return (f'<{heading}>{html.escape(p.title)}</{heading}>\n<figure id="plot-{p.key}">{_img(p.png, p.title)}'
+            f"<figcaption>{html.escape(p.caption)}</figcaption></figure>")
+
+
+def _details(title: str, body: str, key: str) -> str:
+    return f'<details id="{key}"><summary>{html.escape(title)}</summary>\n{body}\n</details>'
+
+
+def render_html(title: str, plots: list[Plot], summary: list[tuple[str, str]], config: list[tuple[str, str]],
+                joints: list[tuple[str, str]] = (), pictures: FramePictures | None = None,
+                config_text: str | None = None, hand: tuple[list, list] = ([], []),
+                skin: list[tuple[str, str]] = (), subtitle: str = "", has_truth: bool = False) -> str:
+    """The report page (see the module doc): summary, pictures, plots, and the folded tables."""
+    by_key = {p.key: p for p in plots}
+    parts = [f"<h1>{html.escape(title)}</h1>"]
+    if subtitle:
+        parts.append(f'<p class="path">{html.escape(subtitle)}</p>')
+    parts += ["<h2>Summary</h2>", _table(summary, "summary")]
+
+    parts.append('<h2>Filmstrip</h2>\n<section id="filmstrip">')
+    if pictures is not None and pictures.filmstrip:
+        parts.append('<div class="strip">' + "\n".join(_picture(p) for p in pictures.filmstrip) + "</div>")
+        parts.append("<p><small>Evenly spaced frames: the model in the tracked pose over the image, the estimated "
+                     "keypoint skeleton, cropped around the hand.</small></p>")
+    else:
+        parts.append(_note(pictures.note if pictures is not None and pictures.note else "No frames to show."))
+    parts.append("</section>")
+
+    parts.append('<h2>Worst frames</h2>\n<section id="worst">')
+    if not has_truth:
+        parts.append(_note("No ground truth for this run: the worst frames need one (a session with a "
+                           "ground_truth.h5, given with --session)."))
+    elif pictures is not None and pictures.worst:
+        pairs = "\n".join(f'<div class="pair">{_picture(a)}{_picture(b)}</div>' for a, b in pictures.worst)
+        parts.append(f'<div class="pairs">{pairs}</div>')
+        parts.append("<p><small>The frames with the largest mean keypoint error, worst first: the estimate (model "
+                     "and skeleton) beside the ground-truth skeleton, over the same crop.</small></p>")
+    else:
+        parts.append(_note(pictures.note if pictures is not None and pictures.note
+                           else "No evaluated frame (none tracked with known ground truth)."))
+    parts.append("</section>")
+
+    parts.append('<h2>Accuracy</h2>\n<section id="accuracy">')
+    if not has_truth:
+        parts.append(_note("No ground truth for this run: keypoint errors and the success curve need one."))
+    elif not any(k in by_key for k in ACCURACY_PLOTS):
+        parts.append(_note("No evaluated frame (none tracked with known ground truth)."))
+    parts += [_plot(by_key[k]) for k in ACCURACY_PLOTS if k in by_key]
+    parts.append("</section>")
+    for heading, keys in (("Score and status", ("score",)), ("Keypoint trajectories", ("trajectories",)),
+                          ("Time", ("timing", "modules", "phases"))):
+        shown = [by_key[k] for k in keys if k in by_key]
+        if len(shown) == 1:
+            parts.append(_plot(shown[0], "h2"))
+        elif shown:
+            parts += [f"<h2>{heading}</h2>", *map(_plot, shown)]
+
+    parts.append("<h2>Configuration and models</h2>")
+    parts.append(_details("Configuration (TOML, as handtrack config prints it)",
+                          f"<pre>{html.escape(config_text)}</pre>" if config_text else
+                          (_table(config, "config") if config else _note("No configuration recorded.")), "config"))
+    hand_rows, limits = hand
+    hand_body = (_table(hand_rows, "model") + ("<p>Joint angle limits:</p>" + _table(limits, "limits") if limits
+                                               else "")
+                 if hand_rows else _note("No hand model description recorded."))
+    parts.append(_details("Hand model", hand_body, "hand-model"))
+    parts.append(_details("Skin model", _table(list(skin), "model") if skin else
+                          _note("No skin model recorded."), "skin-model"))
+    if joints:
+        parts.append(_details("Error per keypoint (mean / median)", _table(list(joints), "joints"), "joint-table"))
     return "\n".join([
         "<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{html.escape(title)}</title>", f"<style>{_CSS}</style>", "</head>", "<body>",
-        f"<h1>{html.escape(title)}</h1>", "<h2>Summary</h2>", _table(summary, "summary"),
-        *figures, *(["<h2>Error per keypoint (mean / median)</h2>", _table(list(joints), "joints")] if joints else []),
-        "<h2>Configuration</h2>",
-        _table(config, "config") if config else "<p>no configuration recorded</p>",
-        "</body>", "</html>", "",
+        *[p for p in parts if p], "</body>", "</html>", "",
     ])
 
 
-def build_report(poses: Poses, title: str, evaluation: Evaluation | None = None,
-                 truth_path: str | None = None) -> str:
-    """The whole HTML page for a tracking result and, if given, its evaluation against ground truth."""
-    return render_html(title, build_plots(poses, evaluation), summary_rows(poses, evaluation, truth_path),
-                       config_rows(poses), joint_rows(evaluation))
+def build_report(poses: Poses, title: str, evaluation: Evaluation | None = None, truth_path: str | None = None,
+                 truth: GroundTruth | None = None, pictures: FramePictures | None = None, subtitle: str = "") -> str:
+    """The whole HTML page for a tracking result and, if given, its evaluation against ground truth
+    (``truth``: the ground truth itself, for the per-keypoint plots) and its :func:`frame_pictures`."""
+    return render_html(title, build_plots(poses, evaluation, truth), summary_rows(poses, evaluation, truth_path),
+                       config_rows(poses), joint_rows(evaluation), pictures, config_toml(poses),
+                       hand_model_rows(poses), skin_model_rows(poses), subtitle, has_truth=evaluation is not None)

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import click
 
-from ..analysis.report import build_report
-from ..errors import HandtrackError
+from ..analysis.report import FILMSTRIP_FRAMES, WORST_FRAMES, FramePictures, build_report, frame_pictures
+from ..errors import HandtrackError, SessionError
 from ..io.poses import Poses, read_poses
 from ..io.session import Session
 from ..io.truth import read_ground_truth
@@ -15,51 +15,98 @@ from ._common import echo
 from .evaluate import evaluate_files
 
 
-def find_ground_truth(poses: Poses, poses_path: Path, session: Path | None) -> Path | None:
-    """The ground truth of a run: ``--session``'s, else that of the session recorded in poses.h5, if any.
+def find_session(poses: Poses, poses_path: Path, session: Path | None) -> Path | None:
+    """The session of a run: ``--session``, else the one recorded in poses.h5 if it still exists.
 
     The recorded ``session`` attribute is tried as given and relative to the
     poses file's folder; a recorded session that no longer exists is not an
-    error (the report is drawn without errors).
+    error (the report is drawn without pictures and errors).
     """
     if session is not None:
-        path = Session(session).ground_truth_path
-        return path if path.exists() else None
+        return session
     recorded = str(poses.attrs.get("session", "") or "")
     if not recorded:
         return None
     for base in (Path(recorded), poses_path.parent / recorded):
-        if (base / "ground_truth.h5").is_file():
-            return base / "ground_truth.h5"
+        if (base / "session.json").is_file() or (base / "ground_truth.h5").is_file():
+            return base
     return None
+
+
+def find_ground_truth(poses: Poses, poses_path: Path, session: Path | None) -> Path | None:
+    """The ground truth of a run: the ``ground_truth.h5`` of its session (:func:`find_session`), if any."""
+    found = find_session(poses, poses_path, session)
+    if found is None:
+        return None
+    path = Session(found).ground_truth_path if session is not None else found / "ground_truth.h5"
+    return path if path.is_file() else None
+
+
+def run_pictures(poses: Poses, poses_path: Path, session_path: Path | None, truth, filmstrip: int, worst: int,
+                 backend: str | None) -> FramePictures:
+    """The report's frame pictures, or a one-line note saying why there are none."""
+    from ..analysis.overlay import run_config, run_skin_model
+
+    if filmstrip <= 0 and worst <= 0:
+        return FramePictures(note="Pictures turned off (--filmstrip 0 --worst 0).")
+    if session_path is None:
+        return FramePictures(note="No session to draw the frames from: the one recorded in the run was not found "
+                                  "(give it with --session).")
+    try:
+        session = Session(session_path)
+    except SessionError as e:
+        return FramePictures(note=f"The session's frames cannot be read ({e}).")
+    cfg = run_config(poses, poses_path).override({"render.backend": backend})
+    return frame_pictures(poses, session, cfg, run_skin_model(poses, cfg, poses_path), truth, filmstrip, worst)
 
 
 @click.command("report")
 @click.argument("poses_path", metavar="POSES.h5", type=click.Path(path_type=Path))
 @click.option("--session", type=click.Path(path_type=Path),
-              help="Session whose ground_truth.h5 to compare with (default: the one recorded in POSES.h5).")
+              help="Session of the run: its frames for the pictures, its ground_truth.h5 for the errors "
+                   "(default: the one recorded in POSES.h5).")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="HTML file to write.")
-def report_command(poses_path, session, output):
-    """One self-contained HTML page (plots embedded) about a tracking run.
+@click.option("--filmstrip", type=click.IntRange(min=0), default=FILMSTRIP_FRAMES, show_default=True,
+              help="Evenly spaced frames shown with the model over the image (0: none).")
+@click.option("--worst", type=click.IntRange(min=0), default=WORST_FRAMES, show_default=True,
+              help="Frames with the largest error shown beside their ground truth (0: none).")
+@click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), default=None,
+              help="OpenGL platform of the pictures (default: the run's render.backend).")
+@click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write a PNG of the page's top as headless Chromium shows it in a 1280-pixel-wide window.")
+def report_command(poses_path, session, output, filmstrip, worst, backend, screenshot):
+    """One self-contained HTML page (pictures and plots embedded) about a tracking run.
 
-    Score and status per frame, time per frame per stage and per optimisation
-    phase, error per frame and the success curve when ground truth exists, and
-    a summary table (frames, fps, mean error, configuration).
+    A summary table; a filmstrip of frames with the model and keypoints over
+    the image; with ground truth, the worst frames beside their ground truth,
+    the error per frame and per keypoint and the success curve; the score and
+    status, the keypoint trajectories and the time per frame per stage; the
+    configuration, hand model and skin model folded away.
     """
     if not output.parent.is_dir():
         raise HandtrackError("no such directory for the report", output.parent)
+    if screenshot is not None and not screenshot.parent.is_dir():
+        raise HandtrackError("no such directory for the screenshot", screenshot.parent)
     poses = read_poses(poses_path)
+    session_path = find_session(poses, poses_path, session)
     truth_path = find_ground_truth(poses, poses_path, session)
-    evaluation = None
+    evaluation = truth = None
     if truth_path is not None:
-        evaluation = evaluate_files(poses, read_ground_truth(truth_path))
-    page = build_report(poses, f"handtrack report: {poses_path}", evaluation,
-                        None if truth_path is None else str(truth_path))
+        truth = read_ground_truth(truth_path)
+        evaluation = evaluate_files(poses, truth)
+    pictures = run_pictures(poses, poses_path, session_path, truth, filmstrip, worst, backend)
+    page = build_report(poses, "handtrack report", evaluation, None if truth_path is None else str(truth_path),
+                        truth, pictures, subtitle=str(poses_path))
     tmp = output.with_name(output.name + ".tmp")
     tmp.write_text(page, encoding="utf-8")
     tmp.replace(output)
     echo(f"wrote {output} ({len(page) / 1e3:.0f} kB; ground truth: {truth_path or 'none'})")
+    if screenshot is not None:
+        from ..analysis.browser import screenshot as take_screenshot
+
+        take_screenshot(output, screenshot)
+        echo(f"wrote {screenshot}")
 
 
 COMMANDS = [report_command]
