@@ -9,6 +9,10 @@ HT := $(VENV)/bin/handtrack
 # libgl1-mesa-dri. pyrender imports pyglet, which loads libGL.so.1 and libXrender.so.1 even headless:
 # libgl1 libxrender1 (pulls libx11-6). python3-venv is added when $(PYTHON) cannot make a venv.
 APT_PACKAGES := libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libxrender1
+# Headless Chromium: the report's browser tests (tests/test_browser.py) and the demo's screenshot of the report.
+# Installed by `make system` when missing, but its failure does not stop setup: those tests then skip with the
+# reason and the demo takes no screenshot. `make BROWSER_PACKAGES= ...` leaves it out.
+BROWSER_PACKAGES := chromium
 STAMP := $(VENV)/.installed
 OUT ?= out
 PYTEST_ARGS ?=
@@ -37,6 +41,20 @@ system:
 	  else \
 	    echo "missing system packages; run as root:"; \
 	    echo "  sudo apt-get install -y --no-install-recommends$$missing"; exit 1; \
+	  fi; \
+	fi; \
+	browser=""; for p in $(BROWSER_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || browser="$$browser $$p"; \
+	done; \
+	if [ -n "$$browser" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing the browser for the report tests and the demo's screenshot:$$browser"; \
+	    { DEBIAN_FRONTEND=noninteractive apt-get update -qq && \
+	      DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$browser; } || \
+	      echo "could not install$$browser: the browser tests will skip and the demo takes no screenshot"; \
+	  else \
+	    echo "no$$browser (the browser tests will skip); to install it as root:"; \
+	    echo "  sudo apt-get install -y --no-install-recommends$$browser"; \
 	  fi; \
 	fi; \
 	$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \

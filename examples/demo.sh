@@ -3,7 +3,8 @@
 #   bash examples/demo.sh [HANDTRACK_EXECUTABLE] [OUT_DIR]
 # defaults: .venv/bin/handtrack and out/. Tracks examples/session (30 frames of a waving right hand,
 # synthetic Kinect v1 depth, with ground truth), renders the overlay video, evaluates the result
-# against the ground truth and writes the HTML report. Every output lands in OUT_DIR; reruns replace them.
+# against the ground truth and writes the HTML report and, where headless Chromium is installed (make system
+# installs it), a screenshot of the report. Every output lands in OUT_DIR; reruns replace them.
 set -euo pipefail
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -39,8 +40,14 @@ step "handtrack render-overlay $session $out/poses.h5 -o $out/overlay.mp4 --keyp
 step "handtrack evaluate $out/poses.h5 $session --plot $out/success.png"
 "$ht" evaluate "$out/poses.h5" "$session" --plot "$out/success.png"
 
-step "handtrack report $out/poses.h5 --session $session -o $out/report.html"
-"$ht" report "$out/poses.h5" --session "$session" -o "$out/report.html"
+# The screenshot needs Chromium (handtrack looks for chromium, chromium-browser, google-chrome or $CHROMIUM).
+shot=()
+if [[ -n ${CHROMIUM:-} ]] || command -v chromium chromium-browser google-chrome google-chrome-stable >/dev/null 2>&1
+then shot=(--screenshot "$out/report.png")
+else rm -f "$out/report.png"; echo "demo.sh: no Chromium, so no screenshot of the report (apt-get install chromium)" >&2
+fi
+step "handtrack report $out/poses.h5 --session $session -o $out/report.html ${shot[*]}"
+"$ht" report "$out/poses.h5" --session "$session" -o "$out/report.html" "${shot[@]}"
 
 cat <<EOF
 
@@ -48,5 +55,6 @@ cat <<EOF
   poses.h5      tracked poses, 21 keypoints, scores, per-stage timings (formats.md 2)
   overlay.mp4   the model and its keypoint skeleton over the RGB frames (H.264, plays in browsers)
   success.png   success curve: fraction of frames whose largest keypoint error is within 0-80 mm
-  report.html   one self-contained page: scores, timings, errors, configuration
+  report.html   one self-contained page: filmstrip, worst frames, errors, trajectories, timings, configuration
 EOF
+[[ ${#shot[@]} -eq 0 ]] || echo "  report.png    the top of report.html in headless Chromium, 1280 pixels wide"

@@ -466,34 +466,33 @@ def frame_pictures(poses: Poses, session, cfg: Config, skin_model, truth: Ground
     model = HandModel.from_config(cfg.hand)
     composer = OverlayComposer(model, cfg, session.intrinsics, session.size, skin_model)
     out = FramePictures()
+    tracked = tracked_mask(poses.status)
+
+    def box_of(r: int) -> Roi:
+        points = [poses.keypoints[r]] if tracked[r] else []
+        if truth_kp is not None:
+            points.append(truth_kp[r])
+        uv = session.intrinsics.project(np.concatenate(points)) if points else np.zeros((0, 2))
+        return Roi.around(uv, PICTURE_PADDING, session.size, aspect=size[0] / size[1])
+
+    def estimate(frame, r: int, box: Roi) -> np.ndarray:
+        shown = poses.poses[r] if tracked[r] else None, poses.keypoints[r] if tracked[r] else None
+        return composer.picture(frame, *shown, roi=box, size=size)
+
     try:
-        def draw(r: int, with_model: bool, keypoints: np.ndarray | None, box: Roi) -> np.ndarray:
-            frame = next(session.frames([int(poses.frame_index[r])]))
-            tracked = int(poses.status[r]) in (STATUS_TRACKED, STATUS_REINITIALISED)
-            pose = poses.poses[r] if with_model and tracked else None
-            shown = keypoints if (keypoints is not None and (tracked or not with_model)) else None
-            return composer.picture(frame, pose, shown, roi=box, size=size)
-
-        def box_of(r: int) -> Roi:
-            points = [poses.keypoints[r]] if int(poses.status[r]) in (STATUS_TRACKED, STATUS_REINITIALISED) else []
-            if truth_kp is not None:
-                points.append(truth_kp[r])
-            uv = session.intrinsics.project(np.concatenate(points)) if points else np.zeros((0, 2))
-            return Roi.around(uv, PICTURE_PADDING, session.size, aspect=size[0] / size[1])
-
         for r in strip.tolist():
-            image = draw(r, True, poses.keypoints[r], box_of(r))
-            out.filmstrip.append(Picture(png_bytes(image), row_caption(poses, r, per_row_errors.get(r)),
+            frame = next(session.frames([int(poses.frame_index[r])]))
+            out.filmstrip.append(Picture(png_bytes(estimate(frame, r, box_of(r))),
+                                         row_caption(poses, r, per_row_errors.get(r)),
                                          f"frame {int(poses.frame_index[r])}: the model over the image"))
         for r in worst_list.tolist():
-            box = box_of(r)
-            estimate = draw(r, True, poses.keypoints[r], box)
-            actual = draw(r, False, truth_kp[r], box)
-            caption = row_caption(poses, r, per_row_errors.get(r))
-            out.worst.append((Picture(png_bytes(estimate), ["estimate", *caption],
-                                      f"frame {int(poses.frame_index[r])}: estimate"),
-                              Picture(png_bytes(actual), ["ground truth", f"frame {int(poses.frame_index[r])}"],
-                                      f"frame {int(poses.frame_index[r])}: ground truth")))
+            f, box = int(poses.frame_index[r]), box_of(r)
+            frame = next(session.frames([f]))
+            actual = composer.picture(frame, None, truth_kp[r], roi=box, size=size)
+            out.worst.append((Picture(png_bytes(estimate(frame, r, box)),
+                                      ["estimate", *row_caption(poses, r, per_row_errors.get(r))],
+                                      f"frame {f}: estimate"),
+                              Picture(png_bytes(actual), ["ground truth", f"frame {f}"], f"frame {f}: ground truth")))
     finally:
         composer.close()
     return out
