@@ -552,8 +552,10 @@ def speed_rows(poses: Poses) -> list[tuple[str, str]]:
     return rows
 
 
-def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | None) -> list[tuple[str, str]]:
-    """(label, value) rows of the summary table, each value one short line."""
+def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | None,
+                 session_path: str | None = None) -> list[tuple[str, str]]:
+    """(label, value) rows of the summary table, each value one short line; ``session_path`` is the session the
+    report read (when it is not the one the run recorded, both are shown)."""
     counts = status_counts(poses.status)
     rows = [
         ("frames", f"{len(poses)}" + (f" ({int(poses.frame_index[0])}-{int(poses.frame_index[-1])})" if len(poses)
@@ -575,8 +577,11 @@ def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | 
             ("jitter", _fmt(evaluation.jitter_mm, " mm", 2)
              + f" (on still ground truth, {evaluation.still_pairs} frame pairs)"),
         ]
-    if "session" in poses.attrs:
-        rows.append(("session", str(poses.attrs["session"])))
+    recorded = str(poses.attrs.get("session", "") or "")
+    if session_path is not None and session_path != recorded:
+        rows.append(("session", session_path + (f" (the run recorded {recorded})" if recorded else "")))
+    elif recorded:
+        rows.append(("session", recorded))
     rows.append(("hand model", hand_model_summary(poses)))
     for key in ("software_version", "created"):
         if key in poses.attrs:
@@ -823,9 +828,11 @@ def render_html(title: str, plots: list[Plot], summary: list[tuple[str, str]], c
 
 
 def build_report(poses: Poses, title: str, evaluation: Evaluation | None = None, truth_path: str | None = None,
-                 truth: GroundTruth | None = None, pictures: FramePictures | None = None, subtitle: str = "") -> str:
+                 truth: GroundTruth | None = None, pictures: FramePictures | None = None, subtitle: str = "",
+                 session_path: str | None = None) -> str:
     """The whole HTML page for a tracking result and, if given, its evaluation against ground truth
     (``truth``: the ground truth itself, for the per-keypoint plots) and its :func:`frame_pictures`."""
-    return render_html(title, build_plots(poses, evaluation, truth), summary_rows(poses, evaluation, truth_path),
-                       config_rows(poses), joint_rows(evaluation), pictures, config_toml(poses),
-                       hand_model_rows(poses), skin_model_rows(poses), subtitle, has_truth=evaluation is not None)
+    return render_html(title, build_plots(poses, evaluation, truth),
+                       summary_rows(poses, evaluation, truth_path, session_path), config_rows(poses),
+                       joint_rows(evaluation), pictures, config_toml(poses), hand_model_rows(poses),
+                       skin_model_rows(poses), subtitle, has_truth=evaluation is not None)

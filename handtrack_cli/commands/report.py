@@ -97,7 +97,8 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
         evaluation = evaluate_files(poses, truth)
     pictures = run_pictures(poses, poses_path, session_path, truth, filmstrip, worst, backend)
     page = build_report(poses, "handtrack report", evaluation, None if truth_path is None else str(truth_path),
-                        truth, pictures, subtitle=str(poses_path))
+                        truth, pictures, subtitle=str(poses_path),
+                        session_path=None if session_path is None else str(session_path))
     tmp = output.with_name(output.name + ".tmp")
     tmp.write_text(page, encoding="utf-8")
     tmp.replace(output)
