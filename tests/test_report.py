@@ -11,7 +11,6 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import check_format, write_session
 from test_evaluate import base_keypoints, write_poses
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from .browser import BrowserError, PageMeasure, find_chromium, measure_page, screenshot
 from .evaluate import (
     STILL_MM,
     SUCCESS_THRESHOLDS_MM,
@@ -24,7 +25,6 @@ from .evaluate import (
     success_curve,
     tracked_mask,
 )
-from .browser import BrowserError, PageMeasure, find_chromium, measure_page, screenshot
 from .overlay import (
     BONES,
     CROP_MIN_PX,

@@ -56,7 +56,6 @@ from .evaluate import (
     tracked_mask,
 )
 
-
 #: Stages outside the optimisation (figure 4.6 of the thesis), in pipeline order.
 MODULE_STAGES = ("load", "preprocess", "skin", "isolate")
 #: Phases of the optimisation (figure 4.7): forward kinematics, rendering, the objective, the swarm update.
