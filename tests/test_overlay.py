@@ -247,7 +247,8 @@ def test_picture_of_a_depth_only_frame_and_of_a_box(run):
     cfg = Config()
     composer = OverlayComposer(model, cfg, K, (W, H), SkinModel.load())
     try:
-        grey = composer.depth_picture(frame.depth)
+        grey = composer.background(depth_only)
+        assert grey.shape == (H, W, 3) and np.array_equal(grey[..., 0], grey[..., 2]) and grey.std() > 5
         picture = composer.picture(depth_only, poses[0])
         kp = model.forward(poses[0]).keypoints[0]
         u, v = np.rint(K.project((kp[0] + kp[9]) / 2)).astype(int)
