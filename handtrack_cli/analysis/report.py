@@ -309,30 +309,49 @@ def plot_frame_errors(ev: Evaluation) -> bytes:
 
 def plot_joint_errors(frame_index: np.ndarray, errors: np.ndarray) -> bytes:
     """Heatmap of the error (mm) of each keypoint (rows) in each evaluated frame (columns), the mean and median
-    per keypoint beside it. ``frame_index`` (T,), ``errors`` (T, 21) mm (NaN = unknown)."""
+    per keypoint beside it. ``frame_index`` (T,) increasing, ``errors`` (T, 21) mm (NaN = unknown, grey).
+
+    Each column spans its frame number f, [f - 0.5, f + 0.5], so the frames
+    left out (not tracked, or without ground truth) are grey gaps and the
+    frame axis stays true.
+    """
     plt = pyplot()
     fig, (heat, bars) = plt.subplots(1, 2, figsize=(9, 5.2), sharey=True, gridspec_kw={"width_ratios": [3, 1]})
     errors = np.asarray(errors, dtype=np.float64)
     finite = errors[np.isfinite(errors)]
     vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
-    f = np.asarray(frame_index)
-    extent = (f[0] - 0.5, f[-1] + 0.5, len(KEYPOINT_NAMES) - 0.5, -0.5) if len(f) else None
-    image = heat.imshow(errors.T, aspect="auto", cmap="magma_r", vmin=0, vmax=max(vmax, 1e-6),
-                        interpolation="nearest", extent=extent)
+    # one column per frame number, [f - 0.5, f + 0.5]; a gap (frames not evaluated) is an empty (NaN) column
+    f = np.asarray(frame_index, dtype=np.float64)
+    edges, values = [], []
+    for k, (frame, column) in enumerate(zip(f, errors)):
+        if k and frame - 0.5 > edges[-1]:
+            values.append(np.full(len(KEYPOINT_NAMES), np.nan))
+            edges.append(frame - 0.5)
+        elif not k:
+            edges.append(frame - 0.5)
+        values.append(column)
+        edges.append(frame + 0.5)
+    heat.set_facecolor("#e8e8e8")
+    image = None
+    if values:
+        image = heat.pcolormesh(np.asarray(edges), np.arange(len(KEYPOINT_NAMES) + 1) - 0.5,
+                                np.ma.masked_invalid(np.asarray(values).T), cmap="magma_r", vmin=0,
+                                vmax=max(vmax, 1e-6))
+    heat.set_ylim(len(KEYPOINT_NAMES) - 0.5, -0.5)
     heat.set_yticks(np.arange(len(KEYPOINT_NAMES)), [n.replace("_", " ") for n in KEYPOINT_NAMES], fontsize=7)
     heat.set_xlabel("frame")
     heat.set_title("error per keypoint and frame (mm)")
-    fig.colorbar(image, ax=heat, fraction=0.04, pad=0.02)
+    if image is not None:
+        fig.colorbar(image, ax=heat, fraction=0.04, pad=0.02)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a keypoint never known: NaN, no bar
         mean, median = np.nanmean(errors, axis=0), np.nanmedian(errors, axis=0)
     y = np.arange(len(KEYPOINT_NAMES))
-    bars.barh(y, np.nan_to_num(mean), color="#1f77b4", label="mean")
-    bars.plot(median, y, "|", color="k", ms=9, mew=1.5, label="median")
+    bars.barh(y, np.nan_to_num(mean), color="#1f77b4")
+    bars.plot(median, y, "|", color="k", ms=9, mew=1.5)
     bars.set_xlabel("error (mm)")
-    bars.set_title("per keypoint")
+    bars.set_title("mean (bar), median (|)", fontsize=10)
     bars.grid(True, axis="x", alpha=0.3)
-    bars.legend(fontsize=7, loc="lower right")
     return figure_png(fig)
 
 
