@@ -335,7 +335,7 @@ class OverlayComposer:
     def background(self, frame: Frame) -> np.ndarray:
         """(H, W, 3) uint8 RGB the model is drawn over: the frame's colour image, or for a frame without one (a
         depth-only session) its depth in grey (:meth:`depth_picture`). A new array."""
-        return frame.rgb.copy() if getattr(frame, "rgb", None) is not None else self.depth_picture(frame.depth)
+        return frame.rgb.copy() if frame.rgb is not None else self.depth_picture(frame.depth)
 
     def picture(self, frame: Frame | BadFrame, pose: np.ndarray | None = None, keypoints_m: np.ndarray | None = None,
                 roi: Roi | None = None, size: tuple[int, int] | None = None) -> np.ndarray:

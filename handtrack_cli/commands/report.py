@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import click
 
 from ..analysis.report import FILMSTRIP_FRAMES, WORST_FRAMES, FramePictures, build_report, frame_pictures
-from ..errors import HandtrackError, SessionError
+from ..errors import HandtrackError, RenderError, SessionError
 from ..io.poses import Poses, read_poses
 from ..io.session import Session
 from ..io.truth import read_ground_truth
 from ._common import echo
 from .evaluate import evaluate_files
+
+log = logging.getLogger("handtrack")
 
 
 def find_session(poses: Poses, poses_path: Path, session: Path | None) -> Path | None:
@@ -44,7 +47,8 @@ def find_ground_truth(poses: Poses, poses_path: Path, session: Path | None) -> P
 
 def run_pictures(poses: Poses, poses_path: Path, session_path: Path | None, truth, filmstrip: int, worst: int,
                  backend: str | None) -> FramePictures:
-    """The report's frame pictures, or a one-line note saying why there are none."""
+    """The report's frame pictures, or a one-line note saying why there are none (no session, an unreadable
+    one, no OpenGL: the rest of the report is written all the same)."""
     from ..analysis.overlay import run_config, run_skin_model
 
     if filmstrip <= 0 and worst <= 0:
@@ -57,7 +61,11 @@ def run_pictures(poses: Poses, poses_path: Path, session_path: Path | None, trut
     except SessionError as e:
         return FramePictures(note=f"The session's frames cannot be read ({e}).")
     cfg = run_config(poses, poses_path).override({"render.backend": backend})
-    return frame_pictures(poses, session, cfg, run_skin_model(poses, cfg, poses_path), truth, filmstrip, worst)
+    try:
+        return frame_pictures(poses, session, cfg, run_skin_model(poses, cfg, poses_path), truth, filmstrip, worst)
+    except RenderError as e:
+        log.warning("no pictures in the report: %s", e)
+        return FramePictures(note=f"The frames could not be drawn ({e}).")
 
 
 @click.command("report")
