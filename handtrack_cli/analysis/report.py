@@ -738,7 +738,7 @@ figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; }
 figcaption { font-size: 0.85em; color: #555; }
 .strip { display: grid; grid-template-columns: repeat(4, minmax(0, 1fr)); gap: 10px; }
 .strip figure, .pair figure { margin: 0; }
-.strip img, .pair img { width: 100%; display: block; image-rendering: pixelated; border-radius: 2px; }
+.strip img, .pair img { width: 100%; display: block; border-radius: 2px; }
 .strip figcaption, .pair figcaption { font-size: 0.8em; line-height: 1.3; margin-top: 3px; }
 .pairs { display: grid; grid-template-columns: repeat(2, minmax(0, 1fr)); gap: 14px 22px; }
 .pair { display: grid; grid-template-columns: 1fr 1fr; gap: 6px; }
