@@ -1,7 +1,11 @@
-"""Shared test helpers: the contract checker and small real sessions on disk."""
+"""Shared test helpers: the contract check (ours, and the shared second opinion when present) and
+small real sessions on disk."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -10,13 +14,39 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+#: The reference checker beside the clone (CI has it; a bare clone does not): a second opinion only.
 CHECK_FORMATS = REPO.parent / "shared" / "tools" / "check_formats.py"
+HAVE_SECOND_OPINION = CHECK_FORMATS.exists()
+NO_SECOND_OPINION = f"no second opinion: {CHECK_FORMATS} is absent (no ../shared beside the clone)"
+
+
+def handtrack_check(kind: str, *paths) -> tuple[int, str]:
+    """``handtrack check KIND PATHS...`` through the CLI's entry point, in this process: (exit code, stdout + stderr)."""
+    from handtrack_cli.cli import main
+
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level  # main() points logging at the redirected stderr
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(["check", kind, *map(str, paths)])
+    finally:
+        root.handlers[:], root.level = handlers, level
+    return code, out.getvalue() + err.getvalue()
+
+
+def second_opinion(kind: str, path) -> subprocess.CompletedProcess:
+    """``../shared/tools/check_formats.py KIND PATH`` (only call when :data:`HAVE_SECOND_OPINION`)."""
+    return subprocess.run([sys.executable, str(CHECK_FORMATS), kind, str(path)], capture_output=True, text=True)
 
 
 def check_format(kind: str, path) -> None:
-    """Assert that ``../shared/tools/check_formats.py KIND PATH`` accepts the file."""
-    r = subprocess.run([sys.executable, str(CHECK_FORMATS), kind, str(path)], capture_output=True, text=True)
-    assert r.returncode == 0 and r.stdout.strip() == "ok", f"check_formats {kind} {path}:\n{r.stdout}{r.stderr}"
+    """Assert that ``handtrack check KIND PATH`` accepts the file, and the shared checker too where it exists."""
+    code, out = handtrack_check(kind, path)
+    assert code == 0 and out.strip() == "ok", f"handtrack check {kind} {path}:\n{out}"
+    if HAVE_SECOND_OPINION:
+        r = second_opinion(kind, path)
+        assert r.returncode == 0 and r.stdout.strip() == "ok", f"check_formats {kind} {path}:\n{r.stdout}{r.stderr}"
 
 
 def write_session(path: Path, frames: int = 3, width: int = 64, height: int = 48, seed: int = 0):

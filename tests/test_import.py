@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import scipy.io
+from conftest import check_format
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -31,13 +30,7 @@ from handtrack_cli.io.importers import (
 )
 from handtrack_cli.pose import KEYPOINT_NAMES
 
-CHECK = Path(__file__).resolve().parents[1].parent / "shared/tools/check_formats.py"
 W, H = 40, 30
-
-
-def check(path: Path) -> str:
-    return subprocess.run([sys.executable, str(CHECK), "session", str(path)], capture_output=True,
-                          text=True).stdout.strip()
 
 
 # --- an NYU fixture ---------------------------------------------------------------
@@ -184,7 +177,7 @@ def test_import_nyu(tmp_path):
     uvd = make_nyu(src)
     out = tmp_path / "s"
     assert main(["-q", "import", "nyu", str(src), str(out), "--kinect", "2", "--frames", "1:4"]) == 0
-    assert check(out) == "ok"
+    check_format("session", out)
     s = Session(out)
     assert len(s) == 3 and s.info.device == "nyu" and s.intrinsics == NYU_INTRINSICS
     for j in range(3):
@@ -213,7 +206,7 @@ def test_import_nyu_missing_frame_keeps_what_was_imported(tmp_path, capsys):
     assert main(["-q", "import", "nyu", str(src), str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "depth_1_0000004.png: missing" in err[0]
-    assert check(out) == "ok"
+    check_format("session", out)
     assert len(Session(out)) == 3 and len(read_ground_truth(out / "ground_truth.h5").frame_index) == 3
 
 
@@ -257,7 +250,7 @@ def test_import_images_pairs_by_name_and_scales_depth(tmp_path):
     out = tmp_path / "s"
     assert main(["-q", "import", "images", str(src), str(out), "--intrinsics", "500,501,19.5,14.5",
                  "--depth-scale", "5000", "--fps", "15"]) == 0
-    assert check(out) == "ok"
+    check_format("session", out)
     s = Session(out)
     assert len(s) == 3 and s.intrinsics.fx == 500 and s.intrinsics.cy == 14.5 and s.info.fps == 15
     # frame1 (i=2), frame2 (i=0), frame10 (i=1): raw 5000 (i + 1) units = (i + 1) m
@@ -276,7 +269,7 @@ def test_import_images_pairs_by_order_and_frames(tmp_path):
                  "--frames", "1:3"]) == 0
     s = Session(out)
     assert len(s) == 2 and s.read(0).depth[5, 5] == 10000 and s.read(1).rgb[0, 0, 0] == 12
-    assert check(out) == "ok"
+    check_format("session", out)
 
 
 def test_import_images_errors(tmp_path, capsys):
@@ -287,7 +280,8 @@ def test_import_images_errors(tmp_path, capsys):
     assert main(["import", "images", str(src), str(out), "--intrinsics", "500,500,20,15"]) == 2
     err = capsys.readouterr().err.strip()
     assert "depth/1.png: depth images must be 16-bit" in err and "\n" not in err
-    assert check(out) == "ok" and len(Session(out)) == 1
+    check_format("session", out)
+    assert len(Session(out)) == 1
     for args, message in [(["--intrinsics", "1,2,3"], "--intrinsics must be fx,fy,cx,cy"),
                           (["--intrinsics", "500,500,20,15", "--depth-scale", "0"], "--depth-scale must be > 0"),
                           (["--intrinsics", "500,500,20,15", "--rgb-dir", "nope"], "nope: not a folder")]:

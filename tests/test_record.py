@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import check_format
 
 from handtrack_cli.camera import Intrinsics
 from handtrack_cli.capture import (
@@ -36,7 +37,6 @@ from handtrack_cli.io import Session, parse_session_json
 
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
-CHECK = Path(__file__).resolve().parents[1].parent / "shared/tools/check_formats.py"
 FACTORY = "test_record:SyntheticCamera"
 
 
@@ -100,10 +100,6 @@ def expected_frame(i: int, width: int = 32, height: int = 24) -> tuple[np.ndarra
     return rgb, depth
 
 
-def check(path: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(CHECK), "session", str(path)], capture_output=True, text=True)
-
-
 def record(out: Path, *args: str, **options) -> int:
     return main(["-q", "record", str(out), "--driver-factory", FACTORY, "--driver-options", json.dumps(options),
                  *args])
@@ -140,7 +136,7 @@ def test_preview_image_exact():
 def test_record_frames_writes_exact_valid_session(tmp_path):
     out = tmp_path / "s"
     assert record(out, "--frames", "10", realtime=False) == 0
-    assert check(out).stdout.strip() == "ok"
+    check_format("session", out)
     m = meta(out)
     assert m["frame_count"] == 10 and m["device"] == "synthetic-camera"
     assert (m["width"], m["height"], m["fps"]) == (32, 24, 30.0)
@@ -162,7 +158,7 @@ def test_record_seconds_uses_device_clock(tmp_path):
     m = meta(out)
     assert m["frame_count"] == 50
     assert m["timestamps_s"][-1] == pytest.approx(0.49)
-    assert check(out).stdout.strip() == "ok"
+    check_format("session", out)
 
 
 def test_record_device_disconnect_keeps_frames(tmp_path, capsys):
@@ -171,7 +167,7 @@ def test_record_device_disconnect_keeps_frames(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "camera lost (synthetic camera unplugged)" in err[0] and "7 frames" in err[0]
     assert meta(out)["frame_count"] == 7
-    assert check(out).stdout.strip() == "ok"
+    check_format("session", out)
 
 
 def test_record_writer_slower_than_camera_drops_and_counts(tmp_path, capsys):
@@ -192,7 +188,7 @@ def test_record_writer_slower_than_camera_drops_and_counts(tmp_path, capsys):
     s = Session(out)
     for i in (0, 12, 24):  # the frame on disk is the camera frame its timestamp names
         assert s.read(i).rgb[0, 0, 0] == round(ts[i] * 1000) % 256
-    assert check(out).stdout.strip() == "ok"
+    check_format("session", out)
 
 
 def test_record_full_disk_ends_with_valid_session(tmp_path, capsys):
@@ -206,7 +202,7 @@ def test_record_full_disk_ends_with_valid_session(tmp_path, capsys):
     assert "4 frames" in err[0] and "6 not written" in err[0]
     assert meta(out)["frame_count"] == 4
     assert not (out / "rgb" / "000004.png").exists() and not (out / "depth" / "000004.png").exists()
-    assert check(out).stdout.strip() == "ok"
+    check_format("session", out)
 
 
 def test_record_sigint_subprocess(tmp_path):
@@ -230,7 +226,7 @@ def test_record_sigint_subprocess(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr
-    assert check(out).stdout.strip() == "ok"
+    check_format("session", out)
     m = meta(out)
     assert m["frame_count"] >= 5
     assert len(list((out / "rgb").glob("*.png"))) == m["frame_count"] == len(list((out / "depth").glob("*.png")))
@@ -285,7 +281,8 @@ def test_existing_session_is_not_overwritten(tmp_path, capsys):
     assert record(out, "--frames", "3", "--overwrite", realtime=False) == 0
     assert meta(out)["frame_count"] == 3
     assert record(out, "--frames", "1", "--overwrite", realtime=False) == 0  # no stale frames survive
-    assert meta(out)["frame_count"] == 1 and check(out).stdout.strip() == "ok"
+    assert meta(out)["frame_count"] == 1
+    check_format("session", out)
     assert len(list((out / "rgb").glob("*.png"))) == 1
 
 

@@ -5,6 +5,7 @@ validator (:mod:`.check`) and the data set importers (:mod:`.importers`).
 from __future__ import annotations
 
 from . import importers
+from .check import CHECKS, check_poses, check_session, check_skin, check_truth
 from .frames import parse_frame_range, select_frames
 from .poses import (
     POSES_FORMAT,
@@ -38,6 +39,7 @@ from .truth import TRUTH_FORMAT, GroundTruth, read_ground_truth, write_ground_tr
 
 __all__ = [
     "BadFrame",
+    "CHECKS",
     "FORMAT",
     "Frame",
     "GroundTruth",
@@ -58,6 +60,10 @@ __all__ = [
     "SessionWriter",
     "TRUTH_FORMAT",
     "VERSION",
+    "check_poses",
+    "check_session",
+    "check_skin",
+    "check_truth",
     "importers",
     "parse_frame_range",
     "parse_session_json",

@@ -1,0 +1,418 @@
+"""``handtrack check``: it accepts every file the commands write and rejects broken ones, one line per problem.
+
+Where ``../shared/tools/check_formats.py`` (the reference checker) is beside
+the clone, each verdict is cross-checked with it: both must accept the files
+the commands write and both must reject the broken fixtures. Where our
+validator enforces a rule of docs/formats.md that the reference checker does
+not test, the case is in ``STRICTER`` and only ours is asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+from conftest import (
+    HAVE_SECOND_OPINION,
+    NO_SECOND_OPINION,
+    REPO,
+    handtrack_check,
+    second_opinion,
+    write_session,
+)
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_session import BROKEN, _break, _edit_meta
+
+from handtrack_cli.cli import main
+from handtrack_cli.errors import FormatError
+from handtrack_cli.io import (
+    CHECKS,
+    PoseRow,
+    PosesWriter,
+    check_poses,
+    check_session,
+    check_skin,
+    check_truth,
+    write_ground_truth,
+)
+from handtrack_cli.observe import SkinModel
+
+ATTRS = {"config": "{}", "skin_model": "{}", "hand_model": "{}", "session": "s"}
+STAGES = ("load", "render")
+
+
+def cli_check(kind: str, *paths) -> subprocess.CompletedProcess:
+    """The real command in its own process: ``python -m handtrack_cli.cli check KIND PATHS...``."""
+    return subprocess.run([sys.executable, "-m", "handtrack_cli.cli", "check", kind, *map(str, paths)],
+                          capture_output=True, text=True, cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def assert_second_opinion(kind: str, path, accepts: bool) -> None:
+    """Where the reference checker exists, it agrees (accepts, or rejects with a non-zero exit)."""
+    if not HAVE_SECOND_OPINION:
+        return
+    r = second_opinion(kind, path)
+    if accepts:
+        assert r.returncode == 0 and r.stdout.strip() == "ok", f"check_formats {kind} {path}:\n{r.stdout}{r.stderr}"
+    else:
+        assert r.returncode != 0, f"check_formats accepts the broken {kind} {path}"
+
+
+def assert_rejected(kind: str, path, lines: int | None = None, naming: str | None = None,
+                    cross_check: bool = True) -> list[str]:
+    """``handtrack check`` exits 2 with one line per problem (``lines`` of them), each naming a file."""
+    code, out = handtrack_check(kind, path)
+    got = out.strip().splitlines()
+    assert code == 2, out
+    assert got == CHECKS[kind](path), "the command prints exactly the validator's problems"
+    assert "Traceback" not in out and "ok" not in got, out
+    if lines is not None:
+        assert len(got) == lines, out
+    for line in got:
+        assert line.startswith(str(path)) or line.startswith(str(Path(path).parent)), line
+    if naming is not None:
+        assert all(naming in line for line in got), out
+    if cross_check:
+        assert_second_opinion(kind, path, accepts=False)
+    return got
+
+
+# --- every file the commands write is accepted ------------------------------------------------
+
+def _image_folders(src: Path, n: int = 3, w: int = 40, h: int = 30) -> Path:
+    """A folder of colour images and one of 16-bit depth images (TUM-style units of 1/5000 m)."""
+    (src / "rgb").mkdir(parents=True)
+    (src / "depth").mkdir(parents=True)
+    for i in range(n):
+        cv2.imwrite(str(src / "rgb" / f"{i}.png"), np.full((h, w, 3), 40 * i, np.uint8))
+        cv2.imwrite(str(src / "depth" / f"{i}.png"), np.full((h, w), 3000 + 100 * i, np.uint16))
+    return src
+
+
+def _skin_pairs(root: Path) -> Path:
+    """Two image/mask pairs whose skin pixels have three colours (a proper Gaussian)."""
+    for i, colours in enumerate([[(200, 150, 120), (180, 120, 90)], [(160, 110, 90), (200, 150, 120)]]):
+        rgb = np.full((8, 8, 3), (20, 200, 20), np.uint8)
+        mask = np.zeros((8, 8), np.uint8)
+        rgb[0, :4], rgb[1, :4] = colours
+        mask[:2, :4] = 1
+        (root / "img").mkdir(parents=True, exist_ok=True)
+        (root / "lab").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(root / "img" / f"p{i}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(root / "lab" / f"p{i}.png"), mask)
+    return root
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory) -> dict[str, list[Path]]:
+    """Files written by the real commands: sessions (synth, import images, record), poses.h5 (track, and
+    track --save-swarm), ground truth (synth), a skin model (train-skin); and the repository's own files."""
+    root = tmp_path_factory.mktemp("written")
+    synth = root / "synth"
+    assert main(["-q", "synth", str(synth), "--motion", "wave", "--frames", "3", "--seed", "2",
+                 "--size", "160x120"]) == 0
+    imported = root / "imported"
+    assert main(["-q", "import", "images", str(_image_folders(root / "images")), str(imported),
+                 "--intrinsics", "50,50,19.5,14.5", "--depth-scale", "5000"]) == 0
+    recorded = root / "recorded"
+    assert main(["-q", "record", str(recorded), "--driver-factory", "test_record:SyntheticCamera",
+                 "--driver-options", json.dumps({"realtime": False}), "--frames", "3"]) == 0
+    poses = root / "poses.h5"
+    assert main(["-q", "track", str(synth), "-o", str(poses), "--particles", "8", "--generations", "3",
+                 "--workers", "1"]) == 0
+    swarm = root / "swarm.h5"
+    assert main(["-q", "track", str(synth), "-o", str(swarm), "--particles", "8", "--generations", "3",
+                 "--workers", "1", "--end", "2", "--save-swarm"]) == 0
+    skin = root / "skin.json"
+    assert main(["-q", "train-skin", f"pairs:{_skin_pairs(root / 'pairs')}/img,{root / 'pairs'}/lab",
+                 "--skin-value", "1", "-o", str(skin), "--workers", "1"]) == 0
+    return {"session": [synth, imported, recorded, REPO / "examples" / "session"],
+            "poses": [poses, swarm], "truth": [synth / "ground_truth.h5", REPO / "examples" / "session" / "ground_truth.h5"],
+            "skin": [skin, REPO / "handtrack_cli" / "data" / "default_skin.json"]}
+
+
+@pytest.mark.parametrize("kind", ["session", "poses", "truth", "skin"])
+def test_the_command_accepts_every_file_the_commands_write(written, kind):
+    """`handtrack check KIND A B ...` prints "PATH: ok" for each file and exits 0."""
+    paths = written[kind]
+    code, out = handtrack_check(kind, *paths)
+    assert code == 0, out
+    assert out.splitlines() == [f"{p}: ok" for p in paths]
+    for p in paths:
+        assert_second_opinion(kind, p, accepts=True)
+
+
+def test_the_command_in_its_own_process_prints_ok(written):
+    """The installed entry point (`python -m handtrack_cli.cli check poses FILE`) prints "ok" and exits 0."""
+    r = cli_check("poses", written["poses"][0])
+    assert (r.returncode, r.stdout, r.stderr) == (0, "ok\n", "")
+
+
+def test_a_depth_only_session_is_accepted(tmp_path):
+    """A session with ``streams = ["depth"]`` and no rgb/ folder follows the contract."""
+    path = write_session(tmp_path / "s", frames=2, width=32, height=24)
+    shutil.rmtree(path / "rgb")
+    _edit_meta(path, streams=["depth"])
+    assert check_session(path) == []
+    assert_second_opinion("session", path, accepts=True)
+    (path / "depth" / "000001.png").unlink()
+    assert_rejected("session", path, lines=1, naming="depth/000001.png")
+
+
+def test_a_synthetic_sessions_mask_folder_is_an_ignored_extra(tmp_path):
+    """An optional mask/ folder (and unknown session.json keys) do not make a session invalid."""
+    path = write_session(tmp_path / "s", frames=2, width=32, height=24)
+    (path / "mask").mkdir()
+    cv2.imwrite(str(path / "mask" / "000000.png"), np.zeros((24, 32), np.uint8))
+    _edit_meta(path, synthetic={"seed": 3})
+    assert check_session(path) == []
+    assert_second_opinion("session", path, accepts=True)
+
+
+# --- sessions: the broken fixtures of test_session.py -------------------------------------------
+
+# case -> (number of problems, the file each names) for the 3-frame 64x48 small_session
+SESSION_PROBLEMS = {
+    "no session.json": (1, "session.json"),
+    "not json": (1, "session.json"),
+    "unknown format": (1, "session.json"),
+    "unknown version": (1, "session.json"),
+    "frame count mismatch": (4, "/00000"),  # rgb/ and depth/ 000003.png and 000004.png are missing
+    "frames beyond frame_count": (2, "frames beyond frame_count 2"),  # one line for rgb/, one for depth/
+    "rgb/depth size mismatch": (3, "depth/00000"),  # each 10x10 depth frame
+    "8-bit depth": (3, "depth/00000"),
+    "unreadable png": (3, "rgb/00000"),
+    "missing intrinsics": (1, "session.json"),
+}
+
+
+@pytest.mark.parametrize("case", BROKEN)
+def test_broken_sessions_are_rejected_with_one_line_per_problem(case, small_session):
+    """Each broken session of test_session.py: exit 2, one line per problem naming the file."""
+    _break(case, small_session)
+    lines, naming = SESSION_PROBLEMS[case]
+    assert_rejected("session", small_session, lines=lines, naming=naming)
+
+
+def test_every_problem_is_reported_not_only_the_first(small_session):
+    """Several problems in one session: each gets its own line (the readers stop at the first)."""
+    meta = json.loads((small_session / "session.json").read_text())
+    del meta["device"]
+    meta.update(version=2, fps=-1, streams=["rgb"], intrinsics={"fx": 0, "fy": 50, "cx": "a"})
+    (small_session / "session.json").write_text(json.dumps(meta))
+    cv2.imwrite(str(small_session / "depth" / "000002.png"), np.zeros((48, 64), np.uint8))
+    got = assert_rejected("session", small_session, lines=8)
+    for words in ("unsupported version 2", "missing key 'device'", "fps must be a positive number",
+                  "intrinsics.fx must be a positive number", "intrinsics.cx must be a number",
+                  "missing key intrinsics.cy", "streams must be", "depth/000002.png: depth must be 16-bit"):
+        assert sum(words in line for line in got) == 1, (words, got)
+
+
+def test_the_command_prints_ok_and_problems_per_path_in_its_own_process(tmp_path):
+    """With a good and a broken session the real command prints "GOOD: ok", the problems, and exits 2."""
+    good = write_session(tmp_path / "good", frames=1, width=16, height=12)
+    broken = write_session(tmp_path / "broken", frames=2, width=16, height=12)
+    (broken / "rgb" / "000001.png").write_bytes(b"\x89PNG garbage")
+    r = cli_check("session", good, broken, tmp_path / "nowhere")
+    assert r.returncode == 2 and r.stderr == "", r.stderr
+    assert r.stdout.splitlines() == [f"{good}: ok", f"{broken / 'rgb' / '000001.png'}: unreadable PNG",
+                                     f"{tmp_path / 'nowhere'}: no such session directory"]
+
+
+def test_ground_truth_of_a_session_is_checked_against_its_frame_count(small_session):
+    """A session's ground_truth.h5 is checked too, and may not name frames the session does not have."""
+    write_ground_truth(small_session / "ground_truth.h5", [0, 1, 3], np.zeros((3, 21, 3)), source="test")
+    assert check_truth(small_session / "ground_truth.h5") == []
+    assert_rejected("session", small_session, lines=1, naming="ground_truth.h5: frame_index 3 is beyond")
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(meta=st.dictionaries(st.sampled_from(["format", "version", "device", "frame_count", "fps", "width",
+                                             "height", "depth_unit", "intrinsics", "timestamps_s", "streams"]),
+                            st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(), st.text(max_size=5),
+                                      st.lists(st.integers(0, 3), max_size=4),
+                                      st.lists(st.sampled_from(["rgb", "depth"]), max_size=2),
+                                      st.dictionaries(st.sampled_from(["fx", "fy", "cx", "cy"]),
+                                                      st.floats(allow_nan=True)))))
+def test_the_session_check_never_raises(tmp_path_factory, meta):
+    """Whatever session.json holds, the check returns problems naming the session's files."""
+    path = tmp_path_factory.mktemp("fuzz")
+    (path / "rgb").mkdir()
+    (path / "depth").mkdir()
+    (path / "session.json").write_text(json.dumps(meta))
+    problems = check_session(path)
+    assert problems and all(p.startswith(str(path)) for p in problems)
+
+
+# --- poses.h5 -----------------------------------------------------------------------------------
+
+def _row(i: int, status: int = 0) -> PoseRow:
+    pose = np.zeros(23, np.float32)
+    pose[3], pose[6] = 1.0, 0.5
+    return PoseRow(i, pose, np.zeros((21, 3), np.float32), 0.1, np.zeros(3, np.float32), status,
+                   {"load": 0.01, "render": 0.02})
+
+
+@pytest.fixture
+def poses(tmp_path) -> Path:
+    """A valid three-row poses.h5 written by PosesWriter."""
+    p = tmp_path / "poses.h5"
+    with PosesWriter(p, STAGES, ATTRS) as w:
+        for i in (0, 1, 3):
+            w.append(_row(i))
+    return p
+
+
+def _edit_h5(path: Path, edit) -> None:
+    with h5py.File(path, "a", locking=False) as f:
+        edit(f)
+
+
+def _replace(f, name, data):
+    del f[name]
+    f[name] = data
+
+
+POSES_BROKEN = {
+    "missing dataset": (lambda f: f.__delitem__("score"), 1, "missing dataset 'score'"),
+    "wrong shape": (lambda f: _replace(f, "poses", np.zeros((3, 22), np.float32)), 1, "poses has shape"),
+    "integer poses": (lambda f: _replace(f, "keypoints", np.zeros((3, 21, 3), np.int32)), 1, "keypoints has dtype"),
+    "two rows more": (lambda f: f["energy"].resize(5, axis=0), 1, "energy has 5 rows"),
+    "unknown format": (lambda f: f.attrs.__setitem__("format", "other"), 1, "unknown format 'other'"),
+    "unknown version": (lambda f: f.attrs.__setitem__("version", 3), 1, "unsupported version 3"),
+    "format and version": (lambda f: (f.attrs.__setitem__("format", "x"), f.attrs.__setitem__("version", 2)), 2,
+                           "poses.h5: "),
+    "missing attribute": (lambda f: f.attrs.__delitem__("created"), 1, "missing attribute 'created'"),
+    "keypoint order": (lambda f: f.attrs.__setitem__("keypoint_names", ["x"] * 21), 1, "keypoint_names differs"),
+    "config not JSON": (lambda f: f.attrs.__setitem__("config", "{nope"), 1, "config must be a JSON object"),
+    "no timing": (lambda f: f.__delitem__("timing"), 1, "no timing/<stage> datasets"),
+    "short timing": (lambda f: f["timing/load"].resize(2, axis=0), 1, "timing/load has 2 rows"),
+    "frame_index not increasing": (lambda f: f["frame_index"].__setitem__(2, 1), 1, "not strictly increasing"),
+    "not a unit quaternion": (lambda f: f["poses"].__setitem__((1, 3), 0.5), 1, "no unit quaternion"),
+}
+# rules of docs/formats.md that the reference checker does not test (only our verdict is asserted)
+POSES_STRICTER = {
+    "unknown status": (lambda f: f["status"].__setitem__(1, 7), 1, "status values [7]"),
+    "NaN quaternion": (lambda f: f["poses"].__setitem__((0, 0), np.nan), 1, "no unit quaternion"),
+    "negative frame": (lambda f: f["frame_index"].__setitem__(0, -1), 1, "negative frame numbers"),
+    "skin_model not JSON": (lambda f: f.attrs.__setitem__("skin_model", "fsd"), 1, "skin_model must be a JSON"),
+}
+
+
+def test_poses_written_by_the_writer_and_a_killed_writers_partial_row_are_accepted(poses):
+    """The partial-row rule: frame_index is extended last, the other datasets may hold N + 1 rows."""
+    assert check_poses(poses) == []
+    assert_second_opinion("poses", poses, accepts=True)
+
+    def killed_mid_row(f):  # every dataset but frame_index got the fourth row
+        for name in ("poses", "keypoints", "score", "energy", "status", "timing/load"):
+            f[name].resize(4, axis=0)
+    _edit_h5(poses, killed_mid_row)
+    assert check_poses(poses) == []
+    assert_second_opinion("poses", poses, accepts=True)
+
+
+@pytest.mark.parametrize("case", list(POSES_BROKEN) + list(POSES_STRICTER))
+def test_broken_poses_are_rejected_with_one_line_per_problem(case, poses):
+    """Each broken poses.h5: exit 2, one line per problem naming the file."""
+    edit, lines, words = {**POSES_BROKEN, **POSES_STRICTER}[case]
+    _edit_h5(poses, edit)
+    assert_rejected("poses", poses, lines=lines, naming=words, cross_check=case in POSES_BROKEN)
+
+
+def test_missing_and_garbage_hdf5_files_are_one_problem(tmp_path):
+    """A missing file or one that is not HDF5 is one line, for poses and ground truth alike."""
+    (tmp_path / "x.h5").write_bytes(b"hello")
+    for kind in ("poses", "truth"):
+        assert_rejected(kind, tmp_path / "nowhere.h5", lines=1, naming="no such file")
+        assert_rejected(kind, tmp_path / "x.h5", lines=1, naming="not a readable HDF5 file")
+
+
+# --- ground_truth.h5 ------------------------------------------------------------------------------
+
+@pytest.fixture
+def truth(tmp_path) -> Path:
+    p = tmp_path / "ground_truth.h5"
+    kp = np.zeros((3, 21, 3))
+    kp[1, 4] = np.nan  # unknown keypoints are NaN
+    write_ground_truth(p, [0, 1, 2], kp, poses=np.zeros((3, 23)), source="test")
+    return p
+
+
+TRUTH_BROKEN = {
+    "missing keypoints": (lambda f: f.__delitem__("keypoints"), 1, "missing dataset 'keypoints'"),
+    "keypoints rows": (lambda f: _replace(f, "keypoints", np.zeros((2, 21, 3), np.float32)), 1, "keypoints has 2"),
+    "poses shape": (lambda f: _replace(f, "poses", np.zeros((3, 22), np.float32)), 1, "poses has shape"),
+    "no source": (lambda f: f.attrs.__delitem__("source"), 1, "missing attribute 'source'"),
+    "no keypoint names": (lambda f: f.attrs.__delitem__("keypoint_names"), 1, "keypoint_names"),
+    "unknown format": (lambda f: f.attrs.__setitem__("format", "handtrack-poses"), 1, "unknown format"),
+}
+
+
+def test_ground_truth_is_accepted(truth):
+    """ground_truth.h5 from write_ground_truth, NaN keypoints included, follows the contract."""
+    assert check_truth(truth) == []
+    assert_second_opinion("truth", truth, accepts=True)
+
+
+@pytest.mark.parametrize("case", TRUTH_BROKEN)
+def test_broken_ground_truth_is_rejected_with_one_line_per_problem(case, truth):
+    """Each broken ground_truth.h5: exit 2, one line per problem naming the file."""
+    edit, lines, words = TRUTH_BROKEN[case]
+    _edit_h5(truth, edit)
+    assert_rejected("truth", truth, lines=lines, naming=words)
+
+
+# --- skin models ----------------------------------------------------------------------------------
+
+SKIN_BROKEN = {
+    "not json": ("{nope", 1, "not valid JSON"),
+    "unknown format": ({"format": "handtrack-skins"}, 1, "unknown format"),
+    "not positive definite": ({"covariance": [[78.4, 120.0], [120.0, 165.5]]}, 1, "not positive definite"),
+    "negative variance": ({"covariance": [[-1.0, 0.0], [0.0, 1.0]]}, 1, "not positive definite"),
+    "not symmetric": ({"covariance": [[78.4, -83.0], [-80.0, 165.5]]}, 1, "not symmetric"),
+    "covariance 3x3": ({"covariance": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, 1, "covariance must be a 2x2"),
+    "mean of three": ({"mean": [1.0, 2.0, 3.0]}, 1, "mean must be [u, v]"),
+    "strong above weak": ({"strong_probability": 0.8}, 1, "must be below weak_probability"),
+    "probability 1": ({"weak_probability": 1.0}, 1, "weak_probability must be a number in (0, 1)"),
+    "color space": ({"color_space": "rgb"}, 1, "color_space must be 'uv'"),
+    "two problems": ({"color_space": "hsv", "mean": [1.0]}, 2, "skin"),
+}
+SKIN_STRICTER = {
+    "mean of strings": ({"mean": ["a", "b"]}, 1, "mean must be [u, v]"),
+    "negative samples": ({"samples": -3}, 1, "samples must be a non-negative integer"),
+}
+
+
+def _skin_file(tmp_path: Path, change) -> Path:
+    p = tmp_path / "skin.json"
+    if isinstance(change, str):
+        p.write_text(change)
+    else:
+        p.write_text(json.dumps({**SkinModel.load().to_dict(), **change}))
+    return p
+
+
+@pytest.mark.parametrize("case", list(SKIN_BROKEN) + list(SKIN_STRICTER))
+def test_broken_skin_models_are_rejected_with_one_line_per_problem(case, tmp_path):
+    """Each broken skin model (covariance not positive definite among them): exit 2, one line per problem."""
+    change, lines, words = {**SKIN_BROKEN, **SKIN_STRICTER}[case]
+    p = _skin_file(tmp_path, change)
+    assert_rejected("skin", p, lines=lines, naming=words, cross_check=case in SKIN_BROKEN)
+
+
+def test_optional_skin_keys_of_a_wrong_type_are_problems_as_for_the_reader(tmp_path):
+    """A skin model whose ``datasets`` is not a list is refused by SkinModel.load and by the check."""
+    p = _skin_file(tmp_path, {"datasets": "fsd"})
+    with pytest.raises(FormatError):
+        SkinModel.load(p)
+    assert check_skin(p) == [f"{p}: datasets must be a list, got 'fsd'"]
