@@ -2,7 +2,7 @@
 
 The sessions are made by the real ``handtrack synth`` (6 frames of a waving
 hand, 320x240, Kinect noise); every poses.h5 the CLI writes goes through
-shared/tools/check_formats.py.
+``handtrack check poses`` (and ../shared's checker where it exists).
 """
 
 from __future__ import annotations
