@@ -351,6 +351,7 @@ def test_evaluation_counts_on_a_drawn_image(tmp_path):
     assert hy["f1"] == pytest.approx(2 * 1 * (20 / 21) / (1 + 20 / 21))
 
 
+@pytest.mark.skipif(not UCI.exists(), reason=f"{UCI} is absent (no ../shared beside the clone)")
 def test_uci_round_trip_on_the_shared_file(tmp_path):
     """Train on the real UCI data (B, G, R rows), compare with a direct numpy estimate, hold out 20 %."""
     rows = np.loadtxt(UCI, dtype=np.int64)
