@@ -21,7 +21,7 @@ NO_SECOND_OPINION = f"no second opinion: {CHECK_FORMATS} is absent (no ../shared
 
 
 def handtrack_check(kind: str, *paths) -> tuple[int, str]:
-    """``handtrack check KIND PATHS...`` through the CLI's entry point, in this process: (exit code, stdout + stderr)."""
+    """``handtrack check KIND PATHS...`` through the CLI's entry point in this process: (exit code, output)."""
     from handtrack_cli.cli import main
 
     root = logging.getLogger()

@@ -1,10 +1,11 @@
 """``handtrack check``: it accepts every file the commands write and rejects broken ones, one line per problem.
 
 Where ``../shared/tools/check_formats.py`` (the reference checker) is beside
-the clone, each verdict is cross-checked with it: both must accept the files
-the commands write and both must reject the broken fixtures. Where our
-validator enforces a rule of docs/formats.md that the reference checker does
-not test, the case is in ``STRICTER`` and only ours is asserted.
+the clone, the ``test_second_opinion_*`` tests run it on the same files: both
+must accept the files the commands write and both must reject the broken
+fixtures; without it those tests are skipped (with the reason) and the rest
+still runs. Rules of docs/formats.md that the reference checker does not test
+are the ``*_STRICTER`` cases: only our verdict is asserted there.
 """
 
 from __future__ import annotations
@@ -38,13 +39,14 @@ from handtrack_cli.io import (
     CHECKS,
     PoseRow,
     PosesWriter,
-    check_poses,
     check_session,
     check_skin,
     check_truth,
     write_ground_truth,
 )
 from handtrack_cli.observe import SkinModel
+
+second_opinion_only = pytest.mark.skipif(not HAVE_SECOND_OPINION, reason=NO_SECOND_OPINION)
 
 ATTRS = {"config": "{}", "skin_model": "{}", "hand_model": "{}", "session": "s"}
 STAGES = ("load", "render")
@@ -56,19 +58,7 @@ def cli_check(kind: str, *paths) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
-def assert_second_opinion(kind: str, path, accepts: bool) -> None:
-    """Where the reference checker exists, it agrees (accepts, or rejects with a non-zero exit)."""
-    if not HAVE_SECOND_OPINION:
-        return
-    r = second_opinion(kind, path)
-    if accepts:
-        assert r.returncode == 0 and r.stdout.strip() == "ok", f"check_formats {kind} {path}:\n{r.stdout}{r.stderr}"
-    else:
-        assert r.returncode != 0, f"check_formats accepts the broken {kind} {path}"
-
-
-def assert_rejected(kind: str, path, lines: int | None = None, naming: str | None = None,
-                    cross_check: bool = True) -> list[str]:
+def assert_rejected(kind: str, path, lines: int | None = None, naming: str | None = None) -> list[str]:
     """``handtrack check`` exits 2 with one line per problem (``lines`` of them), each naming a file."""
     code, out = handtrack_check(kind, path)
     got = out.strip().splitlines()
@@ -81,12 +71,15 @@ def assert_rejected(kind: str, path, lines: int | None = None, naming: str | Non
         assert line.startswith(str(path)) or line.startswith(str(Path(path).parent)), line
     if naming is not None:
         assert all(naming in line for line in got), out
-    if cross_check:
-        assert_second_opinion(kind, path, accepts=False)
     return got
 
 
-# --- every file the commands write is accepted ------------------------------------------------
+def assert_second_opinion_accepts(kind: str, path) -> None:
+    r = second_opinion(kind, path)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", f"check_formats {kind} {path}:\n{r.stdout}{r.stderr}"
+
+
+# --- files the commands write ---------------------------------------------------------------------
 
 def _image_folders(src: Path, n: int = 3, w: int = 40, h: int = 30) -> Path:
     """A folder of colour images and one of 16-bit depth images (TUM-style units of 1/5000 m)."""
@@ -135,9 +128,67 @@ def written(tmp_path_factory) -> dict[str, list[Path]]:
     skin = root / "skin.json"
     assert main(["-q", "train-skin", f"pairs:{_skin_pairs(root / 'pairs')}/img,{root / 'pairs'}/lab",
                  "--skin-value", "1", "-o", str(skin), "--workers", "1"]) == 0
-    return {"session": [synth, imported, recorded, REPO / "examples" / "session"],
-            "poses": [poses, swarm], "truth": [synth / "ground_truth.h5", REPO / "examples" / "session" / "ground_truth.h5"],
+    example = REPO / "examples" / "session"
+    return {"session": [synth, imported, recorded, example],
+            "poses": [poses, swarm],
+            "truth": [synth / "ground_truth.h5", example / "ground_truth.h5"],
             "skin": [skin, REPO / "handtrack_cli" / "data" / "default_skin.json"]}
+
+
+def _depth_only(tmp_path: Path) -> Path:
+    """A session with ``streams = ["depth"]`` and no rgb/ folder."""
+    path = write_session(tmp_path / "depth_only", frames=2, width=32, height=24)
+    shutil.rmtree(path / "rgb")
+    _edit_meta(path, streams=["depth"])
+    return path
+
+
+def _with_extras(tmp_path: Path) -> Path:
+    """A session with a synthetic session's optional mask/ folder and an unknown session.json key."""
+    path = write_session(tmp_path / "extras", frames=2, width=32, height=24)
+    (path / "mask").mkdir()
+    cv2.imwrite(str(path / "mask" / "000000.png"), np.zeros((24, 32), np.uint8))
+    _edit_meta(path, synthetic={"seed": 3})
+    return path
+
+
+def _poses_file(tmp_path: Path) -> Path:
+    """A valid three-row poses.h5 written by PosesWriter."""
+    p = tmp_path / "poses.h5"
+    with PosesWriter(p, STAGES, ATTRS) as w:
+        for i in (0, 1, 3):
+            pose = np.zeros(23, np.float32)
+            pose[3], pose[6] = 1.0, 0.5
+            w.append(PoseRow(i, pose, np.zeros((21, 3), np.float32), 0.1, np.zeros(3, np.float32), 0,
+                             {"load": 0.01, "render": 0.02}))
+    return p
+
+
+def _killed_mid_row(tmp_path: Path) -> Path:
+    """What a writer killed in its fourth row leaves: every dataset but frame_index has the row."""
+    p = _poses_file(tmp_path)
+    with h5py.File(p, "a", locking=False) as f:
+        for name in ("poses", "keypoints", "score", "energy", "status", "timing/load"):
+            f[name].resize(4, axis=0)
+    return p
+
+
+def _truth_file(tmp_path: Path) -> Path:
+    """ground_truth.h5 of three frames with unknown (NaN) keypoints in one of them."""
+    p = tmp_path / "ground_truth.h5"
+    kp = np.zeros((3, 21, 3))
+    kp[1, 4] = np.nan
+    write_ground_truth(p, [0, 1, 2], kp, poses=np.zeros((3, 23)), source="test")
+    return p
+
+
+MADE_HERE = {  # valid files made in the test: (kind, maker)
+    "depth-only session": ("session", _depth_only),
+    "session with extras": ("session", _with_extras),
+    "poses.h5": ("poses", _poses_file),
+    "poses.h5 with a partial row": ("poses", _killed_mid_row),
+    "ground truth with NaN": ("truth", _truth_file),
+}
 
 
 @pytest.mark.parametrize("kind", ["session", "poses", "truth", "skin"])
@@ -147,8 +198,6 @@ def test_the_command_accepts_every_file_the_commands_write(written, kind):
     code, out = handtrack_check(kind, *paths)
     assert code == 0, out
     assert out.splitlines() == [f"{p}: ok" for p in paths]
-    for p in paths:
-        assert_second_opinion(kind, p, accepts=True)
 
 
 def test_the_command_in_its_own_process_prints_ok(written):
@@ -157,30 +206,38 @@ def test_the_command_in_its_own_process_prints_ok(written):
     assert (r.returncode, r.stdout, r.stderr) == (0, "ok\n", "")
 
 
-def test_a_depth_only_session_is_accepted(tmp_path):
-    """A session with ``streams = ["depth"]`` and no rgb/ folder follows the contract."""
-    path = write_session(tmp_path / "s", frames=2, width=32, height=24)
-    shutil.rmtree(path / "rgb")
-    _edit_meta(path, streams=["depth"])
-    assert check_session(path) == []
-    assert_second_opinion("session", path, accepts=True)
+@pytest.mark.parametrize("case", MADE_HERE)
+def test_valid_files_made_here_are_accepted(case, tmp_path):
+    """Depth-only sessions, ignored extras, the partial-row rule and NaN ground truth follow the contract."""
+    kind, make = MADE_HERE[case]
+    path = make(tmp_path)
+    assert CHECKS[kind](path) == []
+
+
+def test_a_depth_only_session_still_needs_its_depth_frames(tmp_path):
+    """A depth-only session is checked frame by frame like any other."""
+    path = _depth_only(tmp_path)
     (path / "depth" / "000001.png").unlink()
-    assert_rejected("session", path, lines=1, naming="depth/000001.png")
+    assert_rejected("session", path, lines=1, naming="depth/000001.png: missing frame")
 
 
-def test_a_synthetic_sessions_mask_folder_is_an_ignored_extra(tmp_path):
-    """An optional mask/ folder (and unknown session.json keys) do not make a session invalid."""
-    path = write_session(tmp_path / "s", frames=2, width=32, height=24)
-    (path / "mask").mkdir()
-    cv2.imwrite(str(path / "mask" / "000000.png"), np.zeros((24, 32), np.uint8))
-    _edit_meta(path, synthetic={"seed": 3})
-    assert check_session(path) == []
-    assert_second_opinion("session", path, accepts=True)
+@second_opinion_only
+def test_second_opinion_accepts_the_same_files(written, tmp_path):
+    """The reference checker accepts every file that the commands write and that handtrack check accepts."""
+    for kind, paths in written.items():
+        for p in paths:
+            assert_second_opinion_accepts(kind, p)
+    for case, (kind, make) in MADE_HERE.items():
+        folder = tmp_path / case.replace(" ", "_")
+        folder.mkdir()
+        path = make(folder)
+        assert CHECKS[kind](path) == []
+        assert_second_opinion_accepts(kind, path)
 
 
-# --- sessions: the broken fixtures of test_session.py -------------------------------------------
+# --- sessions: the broken fixtures of test_session.py ---------------------------------------------
 
-# case -> (number of problems, the file each names) for the 3-frame 64x48 small_session
+# case -> (number of problems, what each line names) for write_session's 3-frame 64x48 session
 SESSION_PROBLEMS = {
     "no session.json": (1, "session.json"),
     "not json": (1, "session.json"),
@@ -195,12 +252,17 @@ SESSION_PROBLEMS = {
 }
 
 
+def _broken_session(case: str, tmp_path: Path) -> Path:
+    path = write_session(tmp_path / "session")
+    _break(case, path)
+    return path
+
+
 @pytest.mark.parametrize("case", BROKEN)
-def test_broken_sessions_are_rejected_with_one_line_per_problem(case, small_session):
+def test_broken_sessions_are_rejected_with_one_line_per_problem(case, tmp_path):
     """Each broken session of test_session.py: exit 2, one line per problem naming the file."""
-    _break(case, small_session)
     lines, naming = SESSION_PROBLEMS[case]
-    assert_rejected("session", small_session, lines=lines, naming=naming)
+    assert_rejected("session", _broken_session(case, tmp_path), lines=lines, naming=naming)
 
 
 def test_every_problem_is_reported_not_only_the_first(small_session):
@@ -228,11 +290,17 @@ def test_the_command_prints_ok_and_problems_per_path_in_its_own_process(tmp_path
                                      f"{tmp_path / 'nowhere'}: no such session directory"]
 
 
-def test_ground_truth_of_a_session_is_checked_against_its_frame_count(small_session):
+def _truth_beyond_the_session(tmp_path: Path) -> Path:
+    path = write_session(tmp_path / "session")
+    write_ground_truth(path / "ground_truth.h5", [0, 1, 3], np.zeros((3, 21, 3)), source="test")
+    return path
+
+
+def test_ground_truth_of_a_session_is_checked_against_its_frame_count(tmp_path):
     """A session's ground_truth.h5 is checked too, and may not name frames the session does not have."""
-    write_ground_truth(small_session / "ground_truth.h5", [0, 1, 3], np.zeros((3, 21, 3)), source="test")
-    assert check_truth(small_session / "ground_truth.h5") == []
-    assert_rejected("session", small_session, lines=1, naming="ground_truth.h5: frame_index 3 is beyond")
+    path = _truth_beyond_the_session(tmp_path)
+    assert check_truth(path / "ground_truth.h5") == []
+    assert_rejected("session", path, lines=1, naming="ground_truth.h5: frame_index 3 is beyond")
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -253,39 +321,19 @@ def test_the_session_check_never_raises(tmp_path_factory, meta):
     assert problems and all(p.startswith(str(path)) for p in problems)
 
 
-# --- poses.h5 -----------------------------------------------------------------------------------
-
-def _row(i: int, status: int = 0) -> PoseRow:
-    pose = np.zeros(23, np.float32)
-    pose[3], pose[6] = 1.0, 0.5
-    return PoseRow(i, pose, np.zeros((21, 3), np.float32), 0.1, np.zeros(3, np.float32), status,
-                   {"load": 0.01, "render": 0.02})
-
-
-@pytest.fixture
-def poses(tmp_path) -> Path:
-    """A valid three-row poses.h5 written by PosesWriter."""
-    p = tmp_path / "poses.h5"
-    with PosesWriter(p, STAGES, ATTRS) as w:
-        for i in (0, 1, 3):
-            w.append(_row(i))
-    return p
-
-
-def _edit_h5(path: Path, edit) -> None:
-    with h5py.File(path, "a", locking=False) as f:
-        edit(f)
-
+# --- poses.h5 -------------------------------------------------------------------------------------
 
 def _replace(f, name, data):
     del f[name]
     f[name] = data
 
 
+# case -> (edit of a valid file, number of problems, words in each line)
 POSES_BROKEN = {
     "missing dataset": (lambda f: f.__delitem__("score"), 1, "missing dataset 'score'"),
     "wrong shape": (lambda f: _replace(f, "poses", np.zeros((3, 22), np.float32)), 1, "poses has shape"),
-    "integer poses": (lambda f: _replace(f, "keypoints", np.zeros((3, 21, 3), np.int32)), 1, "keypoints has dtype"),
+    "integer keypoints": (lambda f: _replace(f, "keypoints", np.zeros((3, 21, 3), np.int32)), 1,
+                          "keypoints has dtype"),
     "two rows more": (lambda f: f["energy"].resize(5, axis=0), 1, "energy has 5 rows"),
     "unknown format": (lambda f: f.attrs.__setitem__("format", "other"), 1, "unknown format 'other'"),
     "unknown version": (lambda f: f.attrs.__setitem__("version", 3), 1, "unsupported version 3"),
@@ -299,7 +347,6 @@ POSES_BROKEN = {
     "frame_index not increasing": (lambda f: f["frame_index"].__setitem__(2, 1), 1, "not strictly increasing"),
     "not a unit quaternion": (lambda f: f["poses"].__setitem__((1, 3), 0.5), 1, "no unit quaternion"),
 }
-# rules of docs/formats.md that the reference checker does not test (only our verdict is asserted)
 POSES_STRICTER = {
     "unknown status": (lambda f: f["status"].__setitem__(1, 7), 1, "status values [7]"),
     "NaN quaternion": (lambda f: f["poses"].__setitem__((0, 0), np.nan), 1, "no unit quaternion"),
@@ -308,25 +355,18 @@ POSES_STRICTER = {
 }
 
 
-def test_poses_written_by_the_writer_and_a_killed_writers_partial_row_are_accepted(poses):
-    """The partial-row rule: frame_index is extended last, the other datasets may hold N + 1 rows."""
-    assert check_poses(poses) == []
-    assert_second_opinion("poses", poses, accepts=True)
-
-    def killed_mid_row(f):  # every dataset but frame_index got the fourth row
-        for name in ("poses", "keypoints", "score", "energy", "status", "timing/load"):
-            f[name].resize(4, axis=0)
-    _edit_h5(poses, killed_mid_row)
-    assert check_poses(poses) == []
-    assert_second_opinion("poses", poses, accepts=True)
+def _broken_poses(case: str, tmp_path: Path) -> Path:
+    p = _poses_file(tmp_path)
+    with h5py.File(p, "a", locking=False) as f:
+        {**POSES_BROKEN, **POSES_STRICTER}[case][0](f)
+    return p
 
 
 @pytest.mark.parametrize("case", list(POSES_BROKEN) + list(POSES_STRICTER))
-def test_broken_poses_are_rejected_with_one_line_per_problem(case, poses):
+def test_broken_poses_are_rejected_with_one_line_per_problem(case, tmp_path):
     """Each broken poses.h5: exit 2, one line per problem naming the file."""
-    edit, lines, words = {**POSES_BROKEN, **POSES_STRICTER}[case]
-    _edit_h5(poses, edit)
-    assert_rejected("poses", poses, lines=lines, naming=words, cross_check=case in POSES_BROKEN)
+    _, lines, words = {**POSES_BROKEN, **POSES_STRICTER}[case]
+    assert_rejected("poses", _broken_poses(case, tmp_path), lines=lines, naming=words)
 
 
 def test_missing_and_garbage_hdf5_files_are_one_problem(tmp_path):
@@ -339,15 +379,6 @@ def test_missing_and_garbage_hdf5_files_are_one_problem(tmp_path):
 
 # --- ground_truth.h5 ------------------------------------------------------------------------------
 
-@pytest.fixture
-def truth(tmp_path) -> Path:
-    p = tmp_path / "ground_truth.h5"
-    kp = np.zeros((3, 21, 3))
-    kp[1, 4] = np.nan  # unknown keypoints are NaN
-    write_ground_truth(p, [0, 1, 2], kp, poses=np.zeros((3, 23)), source="test")
-    return p
-
-
 TRUTH_BROKEN = {
     "missing keypoints": (lambda f: f.__delitem__("keypoints"), 1, "missing dataset 'keypoints'"),
     "keypoints rows": (lambda f: _replace(f, "keypoints", np.zeros((2, 21, 3), np.float32)), 1, "keypoints has 2"),
@@ -358,18 +389,18 @@ TRUTH_BROKEN = {
 }
 
 
-def test_ground_truth_is_accepted(truth):
-    """ground_truth.h5 from write_ground_truth, NaN keypoints included, follows the contract."""
-    assert check_truth(truth) == []
-    assert_second_opinion("truth", truth, accepts=True)
+def _broken_truth(case: str, tmp_path: Path) -> Path:
+    p = _truth_file(tmp_path)
+    with h5py.File(p, "a", locking=False) as f:
+        TRUTH_BROKEN[case][0](f)
+    return p
 
 
 @pytest.mark.parametrize("case", TRUTH_BROKEN)
-def test_broken_ground_truth_is_rejected_with_one_line_per_problem(case, truth):
+def test_broken_ground_truth_is_rejected_with_one_line_per_problem(case, tmp_path):
     """Each broken ground_truth.h5: exit 2, one line per problem naming the file."""
-    edit, lines, words = TRUTH_BROKEN[case]
-    _edit_h5(truth, edit)
-    assert_rejected("truth", truth, lines=lines, naming=words)
+    _, lines, words = TRUTH_BROKEN[case]
+    assert_rejected("truth", _broken_truth(case, tmp_path), lines=lines, naming=words)
 
 
 # --- skin models ----------------------------------------------------------------------------------
@@ -385,7 +416,7 @@ SKIN_BROKEN = {
     "strong above weak": ({"strong_probability": 0.8}, 1, "must be below weak_probability"),
     "probability 1": ({"weak_probability": 1.0}, 1, "weak_probability must be a number in (0, 1)"),
     "color space": ({"color_space": "rgb"}, 1, "color_space must be 'uv'"),
-    "two problems": ({"color_space": "hsv", "mean": [1.0]}, 2, "skin"),
+    "two problems": ({"color_space": "hsv", "mean": [1.0]}, 2, "skin.json: "),
 }
 SKIN_STRICTER = {
     "mean of strings": ({"mean": ["a", "b"]}, 1, "mean must be [u, v]"),
@@ -406,8 +437,7 @@ def _skin_file(tmp_path: Path, change) -> Path:
 def test_broken_skin_models_are_rejected_with_one_line_per_problem(case, tmp_path):
     """Each broken skin model (covariance not positive definite among them): exit 2, one line per problem."""
     change, lines, words = {**SKIN_BROKEN, **SKIN_STRICTER}[case]
-    p = _skin_file(tmp_path, change)
-    assert_rejected("skin", p, lines=lines, naming=words, cross_check=case in SKIN_BROKEN)
+    assert_rejected("skin", _skin_file(tmp_path, change), lines=lines, naming=words)
 
 
 def test_optional_skin_keys_of_a_wrong_type_are_problems_as_for_the_reader(tmp_path):
@@ -416,3 +446,24 @@ def test_optional_skin_keys_of_a_wrong_type_are_problems_as_for_the_reader(tmp_p
     with pytest.raises(FormatError):
         SkinModel.load(p)
     assert check_skin(p) == [f"{p}: datasets must be a list, got 'fsd'"]
+
+
+# --- the second opinion on the broken files -------------------------------------------------------
+
+BROKEN_FILES = (
+    [("session", c, _broken_session) for c in BROKEN]
+    + [("session", "ground truth beyond the session", lambda c, t: _truth_beyond_the_session(t))]
+    + [("poses", c, _broken_poses) for c in POSES_BROKEN]
+    + [("truth", c, _broken_truth) for c in TRUTH_BROKEN]
+    + [("skin", c, lambda c, t: _skin_file(t, SKIN_BROKEN[c][0])) for c in SKIN_BROKEN]
+)
+
+
+@second_opinion_only
+@pytest.mark.parametrize("kind,case,make", BROKEN_FILES, ids=[f"{k}-{c}" for k, c, _ in BROKEN_FILES])
+def test_second_opinion_rejects_the_same_broken_files(kind, case, make, tmp_path):
+    """The reference checker rejects each broken file that handtrack check rejects."""
+    path = make(case, tmp_path)
+    assert CHECKS[kind](path)
+    r = second_opinion(kind, path)
+    assert r.returncode != 0 and r.stdout.strip() != "ok", f"check_formats accepts the broken {kind} {path}"

@@ -323,7 +323,7 @@ def check_poses(path: str | Path) -> list[str]:
         _hdf5_header(f, POSES_FORMAT, path, problems)
         n, idx = _frame_index(f, path, problems)
         usable = {}
-        for name, (dtype, tail) in _ROW_DATASETS.items():
+        for name, (_, tail) in _ROW_DATASETS.items():
             if name == "frame_index":
                 continue
             d = _dataset(f, name, path, problems)
