@@ -39,6 +39,7 @@ from handtrack_cli.io import (
     CHECKS,
     PoseRow,
     PosesWriter,
+    check_poses,
     check_session,
     check_skin,
     check_truth,
@@ -375,6 +376,21 @@ def test_missing_and_garbage_hdf5_files_are_one_problem(tmp_path):
     for kind in ("poses", "truth"):
         assert_rejected(kind, tmp_path / "nowhere.h5", lines=1, naming="no such file")
         assert_rejected(kind, tmp_path / "x.h5", lines=1, naming="not a readable HDF5 file")
+
+
+@settings(max_examples=30, deadline=None)
+@given(data=st.binary(max_size=2048), cut=st.integers(0, 20000))
+def test_the_hdf5_checks_never_raise_on_garbage_or_truncation(tmp_path_factory, data, cut):
+    """A cut-off or garbled poses.h5 gives problems naming the file, never an exception."""
+    folder = tmp_path_factory.mktemp("h5")
+    raw = _poses_file(folder).read_bytes()
+    bad = folder / "bad.h5"
+    bad.write_bytes(raw[:cut] + data)
+    for check in (check_poses, check_truth):
+        problems = check(bad)
+        assert all(p.startswith(str(bad)) for p in problems)
+        if check is check_truth or cut < len(raw):
+            assert problems
 
 
 # --- ground_truth.h5 ------------------------------------------------------------------------------

@@ -93,14 +93,41 @@ def _names(value) -> list[str] | None:
         return None
 
 
-def _gate(problems: list[str], read: Callable[[], object]) -> list[str]:
+#: What h5py raises on data it cannot read (a truncated or corrupt file whose header still opens).
+_UNREADABLE = (OSError, RuntimeError, KeyError, ValueError)
+
+
+def _unreadable(path: Path, e: Exception) -> str:
+    return f"{path}: unreadable HDF5 data ({e.__class__.__name__}: {str(e).split(';')[0]})"
+
+
+def _gate(problems: list[str], read: Callable[[], object], path: Path) -> list[str]:
     """When the rules found nothing, what the project's reader refuses (its one-line error)."""
     if not problems:
         try:
             read()
         except HandtrackError as e:
             problems.append(str(e))
+        except _UNREADABLE as e:
+            problems.append(_unreadable(path, e))
     return problems
+
+
+def _check_hdf5(path: str | Path, rules: Callable[[h5py.File, Path, list[str]], None],
+                read: Callable[[Path], object]) -> list[str]:
+    """Open ``path``, apply ``rules`` (which append problems), then the reader's gate."""
+    path = Path(path)
+    try:
+        f = _open_h5(path)
+    except HandtrackError as e:
+        return [str(e)]
+    problems: list[str] = []
+    try:
+        with f:
+            rules(f, path, problems)
+    except _UNREADABLE as e:
+        problems.append(_unreadable(path, e))
+    return _gate(problems, lambda: read(path), path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -233,7 +260,7 @@ def check_session(path: str | Path) -> list[str]:
         problems.extend(check_truth(truth, frame_count=n))
     if keys["streams"] == ["depth"]:
         return problems  # Session reads rgb + depth sessions only (until depth-only reading lands)
-    return _gate(problems, lambda: Session(root))
+    return _gate(problems, lambda: Session(root), root)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -313,79 +340,75 @@ def check_poses(path: str | Path) -> list[str]:
     non-negative and strictly increasing, ``status`` one of 0-3, and a
     finite unit quaternion on tracked and re-initialised rows.
     """
-    path = Path(path)
-    try:
-        f = _open_h5(path)
-    except HandtrackError as e:
-        return [str(e)]
-    problems: list[str] = []
-    with f:
-        _hdf5_header(f, POSES_FORMAT, path, problems)
-        n, idx = _frame_index(f, path, problems)
-        usable = {}
-        for name, (_, tail) in _ROW_DATASETS.items():
-            if name == "frame_index":
-                continue
-            d = _dataset(f, name, path, problems)
-            if d is not None and _check_rows(d, name, _KINDS.get(name, "f"), tail, n, True, path, problems):
-                usable[name] = d
-        timing = f.get("timing")
-        if timing is None or not isinstance(timing, h5py.Group) or not len(timing):
-            problems.append(f"{path}: no timing/<stage> datasets")
-        else:
-            for stage in timing:
-                d = _dataset(timing, stage, path, problems)
-                if d is not None:
-                    _check_rows(d, f"timing/{stage}", "f", (), n, True, path, problems)
-        if "swarm" in f:  # optional: the last generation of each row (track --save-swarm)
-            h = _dataset(f, "swarm/hypotheses", path, problems)
-            s = _dataset(f, "swarm/scores", path, problems)
-            if h is not None and (len(h.shape) != 3 or h.shape[2] != N_POSE):
-                problems.append(f"{path}: swarm/hypotheses has shape {h.shape}, want (N, P, {N_POSE})")
-            elif h is not None and _check_rows(h, "swarm/hypotheses", "f", h.shape[1:], n, True, path, problems) \
-                    and s is not None:
-                _check_rows(s, "swarm/scores", "f", (h.shape[1],), n, True, path, problems)
-        for key in POSES_ATTRIBUTES:
-            if key not in f.attrs:
-                problems.append(f"{path}: missing attribute {key!r}")
-        if "pose_names" in f.attrs:
-            if _names(f.attrs["pose_names"]) != list(POSE_NAMES):
-                problems.append(f"{path}: attribute pose_names differs from the contract's 23 names in order")
-        if "keypoint_names" in f.attrs:
-            _check_keypoint_names(f, path, problems)
-        for key in ("config", "skin_model"):
-            if key in f.attrs:
-                value = _attr(f.attrs[key])
-                try:
-                    parsed = json.loads(value) if isinstance(value, str) else None
-                except ValueError:
-                    parsed = None
-                if not isinstance(parsed, dict):
-                    problems.append(f"{path}: attribute {key} must be a JSON object")
-        for key in ("hand_model", "session", "software_version", "created"):
-            if key in f.attrs and not isinstance(_attr(f.attrs[key]), str):
-                problems.append(f"{path}: attribute {key} must be a string")
-        if idx is not None and n:
-            if np.any(np.diff(idx) <= 0):
-                first = int(np.flatnonzero(np.diff(idx) <= 0)[0]) + 1
-                problems.append(f"{path}: frame_index is not strictly increasing (row {first}: "
-                                f"{int(idx[first - 1])} then {int(idx[first])})")
-            if "status" in usable:
-                status = usable["status"][:n].astype(np.int64)
-                unknown = sorted(set(np.unique(status).tolist()) - set(STATUS_NAMES))
-                if unknown:
-                    problems.append(f"{path}: status values {unknown} are not one of "
-                                    f"{', '.join(f'{k} {v}' for k, v in STATUS_NAMES.items())}")
-                if "poses" in usable:
-                    rows = np.isin(status, (STATUS_TRACKED, STATUS_REINITIALISED))
-                    q = usable["poses"][:n, :4][rows].astype(np.float64)
-                    norm = np.linalg.norm(q, axis=1)
-                    off = ~(np.abs(norm - 1.0) <= UNIT_QUATERNION_TOLERANCE)  # NaN counts as off
-                    if off.any():
-                        row = int(np.flatnonzero(rows)[np.flatnonzero(off)[0]])
-                        problems.append(f"{path}: {int(off.sum())} tracked rows have no unit quaternion in "
-                                        f"poses[:, 0:4] (first: row {row}, |q| = {norm[off][0]:.6g})")
-    return _gate(problems, lambda: read_poses(path))
+    return _check_hdf5(path, _poses_rules, read_poses)
+
+
+def _poses_rules(f: h5py.File, path: Path, problems: list[str]) -> None:
+    _hdf5_header(f, POSES_FORMAT, path, problems)
+    n, idx = _frame_index(f, path, problems)
+    usable = {}
+    for name, (_, tail) in _ROW_DATASETS.items():
+        if name == "frame_index":
+            continue
+        d = _dataset(f, name, path, problems)
+        if d is not None and _check_rows(d, name, _KINDS.get(name, "f"), tail, n, True, path, problems):
+            usable[name] = d
+    timing = f.get("timing")
+    if timing is None or not isinstance(timing, h5py.Group) or not len(timing):
+        problems.append(f"{path}: no timing/<stage> datasets")
+    else:
+        for stage in timing:
+            d = _dataset(timing, stage, path, problems)
+            if d is not None:
+                _check_rows(d, f"timing/{stage}", "f", (), n, True, path, problems)
+    if "swarm" in f:  # optional: the last generation of each row (track --save-swarm)
+        h = _dataset(f, "swarm/hypotheses", path, problems)
+        s = _dataset(f, "swarm/scores", path, problems)
+        if h is not None and (len(h.shape) != 3 or h.shape[2] != N_POSE):
+            problems.append(f"{path}: swarm/hypotheses has shape {h.shape}, want (N, P, {N_POSE})")
+        elif h is not None and _check_rows(h, "swarm/hypotheses", "f", h.shape[1:], n, True, path, problems) \
+                and s is not None:
+            _check_rows(s, "swarm/scores", "f", (h.shape[1],), n, True, path, problems)
+    for key in POSES_ATTRIBUTES:
+        if key not in f.attrs:
+            problems.append(f"{path}: missing attribute {key!r}")
+    if "pose_names" in f.attrs:
+        if _names(f.attrs["pose_names"]) != list(POSE_NAMES):
+            problems.append(f"{path}: attribute pose_names differs from the contract's 23 names in order")
+    if "keypoint_names" in f.attrs:
+        _check_keypoint_names(f, path, problems)
+    for key in ("config", "skin_model"):
+        if key in f.attrs:
+            value = _attr(f.attrs[key])
+            try:
+                parsed = json.loads(value) if isinstance(value, str) else None
+            except ValueError:
+                parsed = None
+            if not isinstance(parsed, dict):
+                problems.append(f"{path}: attribute {key} must be a JSON object")
+    for key in ("hand_model", "session", "software_version", "created"):
+        if key in f.attrs and not isinstance(_attr(f.attrs[key]), str):
+            problems.append(f"{path}: attribute {key} must be a string")
+    if idx is not None and n:
+        if np.any(np.diff(idx) <= 0):
+            first = int(np.flatnonzero(np.diff(idx) <= 0)[0]) + 1
+            problems.append(f"{path}: frame_index is not strictly increasing (row {first}: "
+                            f"{int(idx[first - 1])} then {int(idx[first])})")
+        if "status" in usable:
+            status = usable["status"][:n].astype(np.int64)
+            unknown = sorted(set(np.unique(status).tolist()) - set(STATUS_NAMES))
+            if unknown:
+                problems.append(f"{path}: status values {unknown} are not one of "
+                                f"{', '.join(f'{k} {v}' for k, v in STATUS_NAMES.items())}")
+            if "poses" in usable:
+                rows = np.isin(status, (STATUS_TRACKED, STATUS_REINITIALISED))
+                q = usable["poses"][:n, :4][rows].astype(np.float64)
+                norm = np.linalg.norm(q, axis=1)
+                off = ~(np.abs(norm - 1.0) <= UNIT_QUATERNION_TOLERANCE)  # NaN counts as off
+                if off.any():
+                    row = int(np.flatnonzero(rows)[np.flatnonzero(off)[0]])
+                    problems.append(f"{path}: {int(off.sum())} tracked rows have no unit quaternion in "
+                                    f"poses[:, 0:4] (first: row {row}, |q| = {norm[off][0]:.6g})")
 
 
 def check_truth(path: str | Path, frame_count: int | None = None) -> list[str]:
@@ -395,29 +418,25 @@ def check_truth(path: str | Path, frame_count: int | None = None) -> list[str]:
     allowed: unknown), optional ``poses`` (N, 23), the attributes; with
     ``frame_count`` (the session's) every frame_index must be below it.
     """
-    path = Path(path)
-    try:
-        f = _open_h5(path)
-    except HandtrackError as e:
-        return [str(e)]
-    problems: list[str] = []
-    with f:
-        _hdf5_header(f, TRUTH_FORMAT, path, problems)
-        n, idx = _frame_index(f, path, problems)
-        d = _dataset(f, "keypoints", path, problems)
-        if d is not None:
-            _check_rows(d, "keypoints", "f", (N_KEYPOINTS, 3), n, False, path, problems)
-        d = _dataset(f, "poses", path, problems, required=False)
-        if d is not None:
-            _check_rows(d, "poses", "f", (N_POSE,), n, False, path, problems)
-        _check_keypoint_names(f, path, problems)
-        if "source" not in f.attrs:
-            problems.append(f"{path}: missing attribute 'source'")
-        elif not isinstance(_attr(f.attrs["source"]), str):
-            problems.append(f"{path}: attribute source must be a string")
-        if idx is not None and frame_count is not None and len(idx) and idx.max() >= frame_count:
-            problems.append(f"{path}: frame_index {int(idx.max())} is beyond the session's {frame_count} frames")
-    return _gate(problems, lambda: read_ground_truth(path))
+    return _check_hdf5(path, lambda f, p, problems: _truth_rules(f, p, problems, frame_count), read_ground_truth)
+
+
+def _truth_rules(f: h5py.File, path: Path, problems: list[str], frame_count: int | None) -> None:
+    _hdf5_header(f, TRUTH_FORMAT, path, problems)
+    n, idx = _frame_index(f, path, problems)
+    d = _dataset(f, "keypoints", path, problems)
+    if d is not None:
+        _check_rows(d, "keypoints", "f", (N_KEYPOINTS, 3), n, False, path, problems)
+    d = _dataset(f, "poses", path, problems, required=False)
+    if d is not None:
+        _check_rows(d, "poses", "f", (N_POSE,), n, False, path, problems)
+    _check_keypoint_names(f, path, problems)
+    if "source" not in f.attrs:
+        problems.append(f"{path}: missing attribute 'source'")
+    elif not isinstance(_attr(f.attrs["source"]), str):
+        problems.append(f"{path}: attribute source must be a string")
+    if idx is not None and frame_count is not None and len(idx) and idx.max() >= frame_count:
+        problems.append(f"{path}: frame_index {int(idx.max())} is beyond the session's {frame_count} frames")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -482,7 +501,7 @@ def check_skin(path: str | Path) -> list[str]:
         bad(f"datasets must be a list, got {m['datasets']!r}")
     if "evaluation" in m and not isinstance(m["evaluation"], dict):
         bad(f"evaluation must be an object, got {m['evaluation']!r}")
-    return _gate(problems, lambda: SkinModel.from_dict(m, path))
+    return _gate(problems, lambda: SkinModel.from_dict(m, path), path)
 
 
 #: ``handtrack check KIND``: the check of each kind of file.
