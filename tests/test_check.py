@@ -45,6 +45,7 @@ from handtrack_cli.io import (
     check_truth,
     write_ground_truth,
 )
+from handtrack_cli.io.check import MISSING_LISTED
 from handtrack_cli.observe import SkinModel
 
 second_opinion_only = pytest.mark.skipif(not HAVE_SECOND_OPINION, reason=NO_SECOND_OPINION)
@@ -278,6 +279,17 @@ def test_every_problem_is_reported_not_only_the_first(small_session):
                   "intrinsics.fx must be a positive number", "intrinsics.cx must be a number",
                   "missing key intrinsics.cy", "streams must be", "depth/000002.png: depth must be 16-bit"):
         assert sum(words in line for line in got) == 1, (words, got)
+
+
+def test_a_huge_frame_count_names_the_first_missing_frames_and_counts_the_rest(small_session):
+    """frame_count = 10**9 on a 3-frame session: 100 missing frames named per folder, one line for the rest."""
+    _edit_meta(small_session, frame_count=10**9, timestamps_s=None)
+    got = [line for line in check_session(small_session) if "timestamps_s" not in line]
+    for stream in ("rgb", "depth"):
+        named = [line for line in got if f"/{stream}/" in line]
+        assert len(named) == MISSING_LISTED and named[0].endswith(f"{stream}/000003.png: missing frame")
+        assert f"{small_session / stream}: {10**9 - 3 - MISSING_LISTED} more frames missing" in "\n".join(got)
+    assert len(got) == 2 * (MISSING_LISTED + 1)
 
 
 def test_the_command_prints_ok_and_problems_per_path_in_its_own_process(tmp_path):

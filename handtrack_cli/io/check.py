@@ -184,6 +184,24 @@ def _check_session_json(meta_path: Path, meta: dict, problems: list[str]) -> dic
     return out
 
 
+#: Missing frames named one per line in each folder; beyond, one line counts the rest (a typo in
+#: frame_count must not print a billion lines).
+MISSING_LISTED = 100
+
+
+def _first_missing(present: list[int], n: int, limit: int) -> list[int]:
+    """The first ``limit`` numbers of ``0 .. n - 1`` absent from the sorted list ``present``."""
+    out, expect = [], 0
+    for i in present + [n]:
+        while expect < i and len(out) < limit:
+            out.append(expect)
+            expect += 1
+        if len(out) >= limit:
+            break
+        expect = i + 1
+    return out
+
+
 def _frame_files(folder: Path) -> set[int]:
     return {int(m.group(1)) for p in folder.iterdir() if (m := _FRAME_RE.match(p.name))}
 
@@ -218,7 +236,8 @@ def check_session(path: str | Path) -> list[str]:
     session (``streams = ["depth"]``) has no ``rgb/`` to check. Optional
     extras that readers ignore (a synthetic session's ``mask/``) are not
     checked. A missing or unreadable frame is a problem here even though
-    readers go on past it as a bad frame.
+    readers go on past it as a bad frame; past :data:`MISSING_LISTED`
+    missing frames in a folder, one line counts the rest.
     """
     root = Path(path)
     if not root.is_dir():
@@ -249,12 +268,17 @@ def check_session(path: str | Path) -> list[str]:
         beyond = sorted(i for i in found if i >= n)
         if beyond:
             problems.append(f"{folder}: {len(beyond)} frames beyond frame_count {n} (first: {beyond[0]:06d}.png)")
-        for i in range(n):
+        present = sorted(i for i in found if i < n)
+        missing = _first_missing(present, n, MISSING_LISTED)
+        for i in sorted(present + missing):
             frame = folder / f"{i:06d}.png"
-            if i not in found:
-                problems.append(f"{frame}: missing frame")
-            else:
+            if i in found:
                 _check_image(frame, stream, size, problems)
+            else:
+                problems.append(f"{frame}: missing frame")
+        more = n - len(present) - len(missing)
+        if more:
+            problems.append(f"{folder}: {more} more frames missing (of frame_count {n})")
     truth = root / "ground_truth.h5"
     if truth.exists():
         problems.extend(check_truth(truth, frame_count=n))
