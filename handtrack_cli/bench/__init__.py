@@ -1,4 +1,5 @@
-"""Benchmarks: stage speeds (render, kinematics, segmentation) and the tracking and accuracy suites.
+"""Benchmarks: stage speeds (render, kinematics, segmentation) and the tracking and accuracy suites
+(the model suite and the robust suite with pluggable methods).
 """
 
 from __future__ import annotations
@@ -8,6 +9,20 @@ from .markdown import (
     plot_accuracy,
     tracking_markdown,
     update_markdown,
+)
+from .robust import (
+    METHODS,
+    ROBUST_BUDGETS,
+    ROBUST_FRAMES,
+    ROBUST_SUITE,
+    MethodOutput,
+    SuiteSequence,
+    make_robust_sequence,
+    plot_robust,
+    register_method,
+    robust_markdown,
+    robust_suite,
+    write_worst,
 )
 from .stages import (
     benchmark_hypotheses,
@@ -28,6 +43,18 @@ from .suites import (
 )
 
 __all__ = [
+    "METHODS",
+    "MethodOutput",
+    "ROBUST_BUDGETS",
+    "ROBUST_FRAMES",
+    "ROBUST_SUITE",
+    "SuiteSequence",
+    "make_robust_sequence",
+    "plot_robust",
+    "register_method",
+    "robust_markdown",
+    "robust_suite",
+    "write_worst",
     "Run",
     "SUITE",
     "SUITE_BUDGETS",

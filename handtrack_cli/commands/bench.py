@@ -13,7 +13,9 @@ from pathlib import Path
 
 import click
 
-from ..bench import suites as benchmarks
+from .. import bench as benchmarks
+from ..bench import robust as robust_suite
+from ..config import BUDGETS
 from ..bench.stages import benchmark_render
 from ..render.platforms import BACKENDS
 from ._common import build_config, config_option, echo, emit_json, parse_size, progress
@@ -141,7 +143,7 @@ workdir_option = click.option("--workdir", type=click.Path(file_okay=False, path
 
 @bench_group.command("track")
 @click.option("--frames", type=click.IntRange(2, 10000), default=40, show_default=True)
-@click.option("--budget", "budgets", type=click.Choice(sorted(benchmarks.BUDGETS)), multiple=True,
+@click.option("--budget", "budgets", type=click.Choice(sorted(BUDGETS)), multiple=True,
               default=("default", "reference"), show_default=True, help="Budgets to measure (repeatable).")
 @click.option("--workers", "workers", type=click.IntRange(1, 16), multiple=True, default=(1, 2), show_default=True,
               help="Render process counts to measure (repeatable).")
@@ -164,19 +166,48 @@ def bench_track(frames, budgets, workers, workdir, config_path, as_json, markdow
 
 
 @bench_group.command("accuracy")
-@click.option("--frames", type=click.IntRange(2, 10000), default=40, show_default=True,
-              help="Frames per synthetic sequence.")
-@click.option("--budget", "budgets", type=click.Choice(sorted(benchmarks.BUDGETS)), multiple=True,
-              default=benchmarks.SUITE_BUDGETS, show_default=True, help="Budgets (repeatable).")
+@click.option("--suite", type=click.Choice(["model", "robust"]), default="model", show_default=True,
+              help="model: the tracker's own hand in the kind scene (regression); robust: random hands that are "
+                   "not the tracker's model in random scenes, every registered method side by side.")
+@click.option("--frames", type=click.IntRange(2, 10000), default=None,
+              help="Frames per synthetic sequence (default: 40 for model, 60 for robust).")
+@click.option("--budget", "budgets", type=click.Choice(sorted(BUDGETS)), multiple=True,
+              default=None, help="Budgets (repeatable; default: 16x16, 32x20, 64x25 for model; 16x16, 64x25 "
+                                 "for robust).")
+@click.option("--method", "methods", multiple=True, metavar="NAME",
+              help="robust: methods to score (repeatable; default: every registered one, e.g. tracker).")
+@click.option("--sequence", "sequence_names", multiple=True, metavar="NAME",
+              help="robust: only these sequences of the suite (repeatable).")
+@click.option("--size", "size", default="640x480", show_default=True, metavar="WxH",
+              help="robust: image size of the synthetic sequences.")
+@click.option("--worst", "worst", nargs=2, type=(click.IntRange(1, 1000), click.Path(file_okay=False, path_type=Path)),
+              default=None, metavar="N DIR",
+              help="robust: per sequence and method, overlay PNGs of the N frames with the largest error into DIR.")
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), help="Error-versus-budget plot (PNG).")
 @click.option("--save", type=click.Path(dir_okay=False, path_type=Path), help="Also save the raw results (JSON).")
 @workdir_option
 @config_option
 @json_option
 @markdown_option
-def bench_accuracy(frames, budgets, plot, save, workdir, config_path, as_json, markdown):
-    """The accuracy suite: synthetic motions, seeds and hand scales tracked at several budgets."""
+def bench_accuracy(suite, frames, budgets, methods, sequence_names, size, worst, plot, save, workdir, config_path,
+                   as_json, markdown):
+    """The accuracy suite: synthetic sequences tracked at several budgets.
+
+    --suite model: the tracker's own hand model in the kind scene (motions,
+    seeds and hand scales of make bench-accuracy). --suite robust: twelve
+    60-frame sequences of random hands (not the tracker's model) in random
+    scenes (skin tones, colour casts, face near the hand, bare forearms,
+    distractors, other starting poses, left hands); one table of every method
+    (the tracker at each budget; other registered methods once).
+    """
     cfg = build_config(config_path)
+    if suite == "robust":
+        _robust_accuracy(cfg, frames or robust_suite.ROBUST_FRAMES, budgets or robust_suite.ROBUST_BUDGETS,
+                         methods or None, sequence_names, parse_size(size, (64, 48), (1920, 1440)), worst, plot,
+                         save, workdir, as_json, markdown)
+        return
+    budgets = budgets or benchmarks.SUITE_BUDGETS
+    frames = frames or 40
     n = len(benchmarks.SUITE) * len(budgets)
     r = benchmarks.accuracy_suite(_workdir(workdir), budgets, frames=frames, base=cfg,
                                   workers=cfg.tracking.workers,
@@ -187,17 +218,60 @@ def bench_accuracy(frames, budgets, plot, save, workdir, config_path, as_json, m
         benchmarks.plot_accuracy(r, plot)
     if as_json:
         emit_json(r)
-    rel = None
-    if plot and markdown:
-        try:
-            rel = str(Path(plot).resolve().relative_to(Path(markdown).resolve().parent))
-        except ValueError:
-            rel = str(plot)
-    text = benchmarks.accuracy_markdown(r, rel)
+    text = benchmarks.accuracy_markdown(r, _relative(plot, markdown))
     echo(text)
     if markdown:
         benchmarks.update_markdown(markdown, "accuracy", "Accuracy on synthetic sequences (`make bench-accuracy`)",
                                    text)
+
+
+def _relative(plot: Path | None, markdown: Path | None) -> str | None:
+    if not (plot and markdown):
+        return None
+    try:
+        return str(Path(plot).resolve().relative_to(Path(markdown).resolve().parent))
+    except ValueError:
+        return str(plot)
+
+
+def _robust_accuracy(cfg, frames, budgets, methods, sequence_names, size, worst, plot, save, workdir, as_json,
+                     markdown):
+    from ..errors import ConfigError
+
+    rs = robust_suite
+    rs.load_plugins()
+    suite = rs.ROBUST_SUITE
+    if sequence_names:
+        known = {s.name: s for s in suite}
+        unknown = [n for n in sequence_names if n not in known]
+        if unknown:
+            raise ConfigError(f"unknown sequence(s) {', '.join(unknown)} (the suite has {', '.join(known)})")
+        suite = tuple(known[n] for n in sequence_names)
+    if methods:
+        unknown = [m for m in methods if m not in rs.METHODS]
+        if unknown:
+            echo(f"not installed, shown as n/a: {', '.join(unknown)} (registered: {', '.join(rs.METHODS)})")
+    root = _workdir(workdir)
+    n = len(suite) * len(rs.columns_for(methods or tuple(rs.METHODS), budgets))
+    r = rs.robust_suite(root, budgets, methods, suite, frames, cfg, size,
+                        progress=lambda it: progress(it, total=n, desc="robust suite", unit="run"))
+    if save:
+        save.write_text(json.dumps(r, indent=1, default=float))
+    if plot:
+        rs.plot_robust(r, plot)
+    if worst:
+        count, folder = worst
+        paths = rs.write_worst(r, root, folder, count, cfg)
+        echo(f"wrote {len(paths)} failure pictures under {folder}")
+    if as_json:
+        emit_json(r)
+        return
+    text = rs.robust_markdown(r, _relative(plot, markdown))
+    echo(text)
+    if markdown:
+        benchmarks.update_markdown(markdown, "accuracy-robust",
+                                   "Accuracy on the robust suite: hands that are not the model, scenes that are "
+                                   "not kind (`handtrack bench accuracy --suite robust`)", text)
 
 
 @bench_group.command("all")

@@ -6,9 +6,7 @@ from pathlib import Path
 
 import click
 
-from ..synth.motion import MOTIONS
-from ..synth.noise import NOISE_MODELS
-from ..synth.writer import synthesize
+from ..synth import HAND_SHAPES, MOTIONS, NOISE_MODELS, SCENES, synthesize
 from ._common import build_config, config_option, echo, parse_size, progress
 
 
@@ -36,10 +34,17 @@ def _size(ctx, param, value: str) -> tuple[int, int]:
               help="Depth of the hand's centre in the first frame, metres.")
 @click.option("--backend", type=click.Choice(["osmesa", "egl"]), default=None,
               help="OpenGL platform (default: the configuration's render.backend).")
+@click.option("--hand-shape", type=click.Choice(HAND_SHAPES), default="model", show_default=True,
+              help="model: the tracker's own 37 primitives; random: a hand drawn from --seed that is not the "
+                   "model (bone lengths, thickness, scale, DIP/PIP coupling, a smooth skinned surface).")
+@click.option("--scene", type=click.Choice(SCENES), default="default", show_default=True,
+              help="default: the kind layout; random: skin tone, exposure and colour cast, face beside/behind/"
+                   "touching, sleeve or bare forearm, other hand or a skin-coloured ball, starting pose and side "
+                   "drawn from --seed (--left forces a left hand).")
 @click.option("--overwrite", is_flag=True, help="Replace a session already in OUT.")
 @config_option
-def synth_command(out, motion, frames, seed, hand_scale, left, noise, fps, size, distance_m, backend, overwrite,
-                  config_path):
+def synth_command(out, motion, frames, seed, hand_scale, left, noise, fps, size, distance_m, backend, hand_shape,
+                  scene, overwrite, config_path):
     """Render a synthetic session of a hand MOTION into OUT, with ground_truth.h5
     (21 keypoints and the 23-number pose of every frame). The hand starts
     open, palm to the camera, centred, DISTANCE from the camera, in front of
@@ -47,12 +52,18 @@ def synth_command(out, motion, frames, seed, hand_scale, left, noise, fps, size,
     cfg = build_config(config_path, {"hand.hand_scale": hand_scale,
                                      "hand.handedness": "left" if left else None,
                                      "render.backend": backend})
-    result = synthesize(out, motion, frames, seed, hand_scale=cfg.hand.hand_scale, handedness=cfg.hand.handedness,
+    handedness = cfg.hand.handedness if (scene == "default" or left) else None
+    result = synthesize(out, motion, frames, seed, hand_scale=cfg.hand.hand_scale, handedness=handedness,
                         noise=noise, fps=fps, size=size, distance_m=distance_m, hand_config=cfg.hand,
-                        backend=cfg.render.backend, overwrite=overwrite,
+                        backend=cfg.render.backend, overwrite=overwrite, hand_shape=hand_shape, scene=scene,
                         progress=lambda it, total: progress(it, total=total, desc="synth"))
     echo(f"wrote {result.path} ({result.frames} frames of {motion}, {size[0]}x{size[1]}, noise {noise}) "
          f"with {result.path / 'ground_truth.h5'}")
+    if result.hand is not None:
+        echo(f"random hand: scale {result.hand.scale:.2f} (track with --hand-scale {result.hand.tracker_hand_scale:g}), "
+             f"DIP/PIP {result.hand.dip_per_pip:.2f}")
+    if result.scene is not None:
+        echo(f"random scene: {result.scene.label()}")
 
 
 COMMANDS = [synth_command]

@@ -92,7 +92,6 @@ _L1_AA = np.array([7, 11, 14, 17, 20])  # CMC / MCP AA
 _L1_FE = np.array([8, 12, 15, 18, 21])  # CMC / MCP FE
 _L2_FE = np.array([9, 13, 16, 19, 22])  # thumb MCP / PIP FE
 _L3_FE = np.array([10, 13, 16, 19, 22])  # thumb IP / (PIP, times 2/3 = DIP)
-_L3_GAIN = np.array([1.0, DIP_PER_PIP, DIP_PER_PIP, DIP_PER_PIP, DIP_PER_PIP])
 _TIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 _JOINT_KEYPOINTS = np.array([i for i, n in enumerate(KEYPOINT_NAMES) if not n.endswith("_tip")])
 
@@ -168,6 +167,8 @@ class HandModel:
     ``primitive_kind`` (37,) uint8 (``primitives.SPHERE``/``CYLINDER``), ``primitive_taper``
     (37,) float32 (top/base radius of a cylinder, 1 for spheres), ``primitive_names`` (37 str);
     ``lower``/``upper`` (23,) the bounds of every pose component.
+    ``dip_per_pip``: DIP flexion per PIP flexion of the four fingers (eq. 3.15's 2/3 unless a
+    synthetic hand that is not the tracker's model asks for another coupling).
     """
 
     primitive_names = PRIMITIVE_NAMES
@@ -176,7 +177,9 @@ class HandModel:
 
     def __init__(self, dimensions: dict, source: str = "", hand_scale: float = 1.0,
                  finger_scales: Mapping[str, float] | Sequence[float] | None = None,
-                 handedness: str = "right"):
+                 handedness: str = "right", dip_per_pip: float = DIP_PER_PIP):
+        if not (isinstance(dip_per_pip, numbers.Real) and 0.0 <= dip_per_pip <= 1.5):
+            raise HandtrackError(f"DIP/PIP coupling must be a number in 0..1.5, got {dip_per_pip!r}")
         if not (isinstance(hand_scale, numbers.Real) and math.isfinite(hand_scale) and hand_scale > 0):
             raise HandtrackError(f"hand scale must be a number > 0, got {hand_scale!r}")
         if handedness not in ("right", "left"):
@@ -199,6 +202,8 @@ class HandModel:
         self.hand_scale = float(hand_scale)
         self.finger_scales = scales
         self.handedness = handedness
+        self.dip_per_pip = float(dip_per_pip)
+        self._l3_gain = np.array([1.0] + [self.dip_per_pip] * 4)
         self.primitive_kind = _PRIMITIVE_KIND.copy()
         self.lower = POSE_LOWER.copy()
         self.upper = POSE_UPPER.copy()
@@ -311,7 +316,7 @@ class HandModel:
         l1, l2, l3 = self._rest_levels
         g1 = g0[:, None] @ (l1 @ joint_pose_matrix(p[:, _L1_AA], p[:, _L1_FE]))  # CMC, MCPs
         g2 = g1 @ (l2 @ rotation_x(p[:, _L2_FE]))  # thumb MCP, PIPs
-        g3 = g2 @ (l3 @ rotation_x(p[:, _L3_FE] * _L3_GAIN))  # thumb IP, DIPs = 2/3 PIP (3.15)
+        g3 = g2 @ (l3 @ rotation_x(p[:, _L3_FE] * self._l3_gain))  # thumb IP, DIPs = 2/3 PIP (3.15)
         joints = np.empty((n, N_JOINTS, 4, 4))
         joints[:, 0] = g0
         joints[:, _LEVELS[0]] = g1
@@ -364,7 +369,7 @@ class HandModel:
             "format": HAND_FORMAT, "version": 1, "source": self.source,
             "name": self.dimensions.get("name", ""), "handedness": self.handedness,
             "hand_scale": self.hand_scale, "finger_scales": dict(self.finger_scales),
-            "dimensions": self.dimensions, "dip_per_pip": DIP_PER_PIP,
+            "dimensions": self.dimensions, "dip_per_pip": self.dip_per_pip,
             "primitives": [{"name": n, "kind": KIND_NAMES[int(k)], "taper": float(t)}
                            for n, k, t in zip(PRIMITIVE_NAMES, self.primitive_kind, self.primitive_taper)],
             "lower": [None if not np.isfinite(v) else float(v) for v in self.lower],

@@ -1,8 +1,10 @@
-"""Synthetic sessions with exact ground truth: motions, Kinect v1 sensor noise, the scene, the writer.
+"""Synthetic sessions with exact ground truth: motions, Kinect v1 sensor noise, the scene, the writer;
+random hands that are not the tracker's model (hand_shape) and random scenes (random_scene).
 """
 
 from __future__ import annotations
 
+from .hand_shape import RandomHand, random_dimensions
 from .motion import (
     MOTIONS,
     KeySchedule,
@@ -15,6 +17,7 @@ from .motion import (
     open_pose,
     pinch_pose,
     rotate_poses_about,
+    start_pose,
 )
 from .noise import (
     NOISE_MODELS,
@@ -29,9 +32,52 @@ from .noise import (
     surface_slope_deg,
 )
 from .scene import SKIN_RGB, SceneLayout, forearm_meshes, light_gain, scene_meshes
-from .writer import SynthResult, intrinsics_for_size, synthesize
+from .random_scene import (
+    CASTS,
+    DISTRACTORS,
+    FACE_PLACES,
+    FOREARMS,
+    SCENE_LIGHT,
+    SKIN_TONES,
+    START_POSES,
+    SceneSpec,
+    draw_scene,
+    sensor_colour,
+    tone_table,
+    uv_of,
+)
+from .writer import (
+    HAND_SHAPES,
+    MASK_DIR,
+    SCENES,
+    SYNTH_INFO,
+    SynthResult,
+    intrinsics_for_size,
+    synthesize,
+    true_hand_mask,
+)
 
 __all__ = [
+    "CASTS",
+    "DISTRACTORS",
+    "FACE_PLACES",
+    "FOREARMS",
+    "HAND_SHAPES",
+    "MASK_DIR",
+    "RandomHand",
+    "SCENES",
+    "SCENE_LIGHT",
+    "SKIN_TONES",
+    "START_POSES",
+    "SYNTH_INFO",
+    "SceneSpec",
+    "draw_scene",
+    "random_dimensions",
+    "sensor_colour",
+    "start_pose",
+    "tone_table",
+    "true_hand_mask",
+    "uv_of",
     "KeySchedule",
     "KinectNoise",
     "MOTIONS",

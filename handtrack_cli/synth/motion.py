@@ -323,3 +323,26 @@ def motion_poses(motion: str, frames: int, fps: float, start_pose: np.ndarray, m
     times = np.arange(frames) / float(fps)
     key_t, key_p = motion_keys(motion, float(times[-1]) if frames else 0.0, start_pose, model, rng, mirror)
     return interpolate_poses(key_t, key_p, times)
+
+
+def start_pose(p0: np.ndarray, start: str, model, mirror: float = 1.0) -> np.ndarray:
+    """The first pose for a starting pose name (:data:`~handtrack_cli.synth.random_scene.START_POSES`).
+
+    ``p0`` is :func:`open_pose`; ``back`` turns it 180 deg about the hand's long
+    axis through the keypoint centroid (the back of the hand to the camera),
+    ``side`` 80 deg (the thumb towards the camera), ``fist`` and ``point``
+    take the hand model's named articulations.
+    """
+    p0 = np.asarray(p0, dtype=np.float64)
+    if start == "open-palm":
+        return p0.copy()
+    if start in ("back", "side"):
+        centre = model.forward(p0[None]).keypoints[0].mean(axis=0)
+        angle = 180.0 if start == "back" else 80.0 * mirror
+        return rotate_poses_about(p0, centre, quat_from_axis_angle(_hand_axes(p0)[:, 1], np.radians(angle)))
+    if start not in ("fist", "point"):
+        raise ConfigError(f"unknown start pose {start!r} (choose from open-palm, back, side, fist, point)")
+    pose = p0.copy()
+    pose[ANGLES] = named_pose(start)[ANGLES]
+    return project_to_pose_space(pose, model)
+

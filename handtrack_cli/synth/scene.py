@@ -57,11 +57,12 @@ def _unit_rgb(rgb8, gain: float = 1.0) -> tuple[float, float, float]:
     return tuple(float(np.clip((c / 255.0) ** 2.2 / gain, 0.0, 1.0)) for c in rgb8)
 
 
-def light_gain(renderer) -> float:
-    """Linear brightness (``(out / 255)^2.2``) the renderer gives a white surface facing the camera at 1 m."""
+def light_gain(renderer, light: float = 2.0) -> float:
+    """Linear brightness (``(out / 255)^2.2``) the renderer gives a white surface facing the camera at 1 m
+    under a directional light of intensity ``light`` (the renderer's default 2.0: 0.85, white shows as 237)."""
     plate = trimesh.creation.box(extents=(8.0, 6.0, 0.02))
     plate.apply_translation((0.0, 0.0, 1.0))
-    rgb, _ = renderer.render(None, None, extra=[(plate, (1.0, 1.0, 1.0), np.eye(4))])
+    rgb, _ = renderer.render(None, None, extra=[(plate, (1.0, 1.0, 1.0), np.eye(4))], light=light)
     h, w = rgb.shape[:2]
     return float((rgb[h // 2, w // 2].mean() / 255.0) ** 2.2)
 
@@ -130,7 +131,7 @@ def forearm_meshes(pose: np.ndarray, elbow_m: np.ndarray, layout: SceneLayout, g
     across = quaternion_to_matrix(pose[QUAT])[:, 0]
     axis = elbow_m - wrist
     length = float(np.linalg.norm(axis))
-    f = min(layout.bare_wrist_m / length, 0.5)
+    f = min(layout.bare_wrist_m / length, 0.95)  # a bare forearm: skin nearly to the elbow
     r0, r1 = np.asarray(layout.wrist_radii_m), np.asarray(layout.elbow_radii_m)
     r_cuff = r0 + f * (r1 - r0)
     cuff = wrist + f * axis

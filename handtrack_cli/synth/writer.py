@@ -36,10 +36,12 @@ functions take and return numpy arrays; nothing loops over pixels.
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from .. import __version__
@@ -49,8 +51,9 @@ from ..errors import ConfigError, SessionError
 from ..io.session import SessionWriter
 from ..io.truth import write_ground_truth
 from ..model.hand import HandModel
-from ..pose import POS
-from .motion import MOTIONS, motion_poses, open_pose
+from ..pose import POS, named_pose
+from .hand_shape import RandomHand
+from .motion import MOTIONS, motion_poses, open_pose, start_pose
 from .noise import NOISE_MODELS, KinectNoise, exact_depth, kinect_depth, sensor_rgb
 from .scene import (
     SceneLayout,
@@ -60,6 +63,7 @@ from .scene import (
     light_gain,
     scene_meshes,
 )
+from .random_scene import SCENE_LIGHT, ball_mesh, draw_scene, head_centre, other_hand_place, sensor_colour
 
 # ============================================================================================
 # The session
@@ -72,15 +76,30 @@ def intrinsics_for_size(width: int, height: int) -> Intrinsics:
     return Intrinsics(fx=k.fx * sx, fy=k.fy * sy, cx=(k.cx + 0.5) * sx - 0.5, cy=(k.cy + 0.5) * sy - 0.5)
 
 
+HAND_SHAPES = ("model", "random")
+SCENES = ("default", "random")
+#: folder of a synthetic session's true hand masks (an optional synthetic extra beside rgb/ and depth/)
+MASK_DIR = "mask"
+#: what the synthesiser drew (hand shape, scene), beside session.json
+SYNTH_INFO = "synth.json"
+
+
 @dataclass
 class SynthResult:
-    """What :func:`synthesize` wrote: the session path, poses (N, 23) and keypoints (N, 21, 3) metres."""
+    """What :func:`synthesize` wrote: the session path, poses (N, 23) and keypoints (N, 21, 3) metres.
+
+    ``hand`` is the :class:`~handtrack_cli.synth.hand_shape.RandomHand` of a random
+    hand shape (None for the model), ``scene`` the drawn
+    :class:`~handtrack_cli.synth.random_scene.SceneSpec` (None for the default scene).
+    """
 
     path: Path
     frames: int
     poses: np.ndarray
     keypoints: np.ndarray
     source: str
+    hand: object = None
+    scene: object = None
 
 
 def _check(ok: bool, what: str) -> None:
@@ -88,12 +107,27 @@ def _check(ok: bool, what: str) -> None:
         raise ConfigError(what)
 
 
+def _write_mask(out: Path, index: int, mask: np.ndarray) -> None:
+    folder = out / MASK_DIR
+    folder.mkdir(exist_ok=True)
+    path = folder / f"{index:06d}.png"
+    if not cv2.imwrite(str(path), np.where(mask, 255, 0).astype(np.uint8)):
+        raise SessionError(f"cannot write {path}", out)
+
+
+def true_hand_mask(scene_depth_m: np.ndarray, hand_depth_m: np.ndarray, tolerance_m: float = 5e-4) -> np.ndarray:
+    """Pixels (H, W) bool where the hand is the visible surface: rendered alone it is there, and the
+    whole scene's depth is the hand's (nothing in front of it)."""
+    return (hand_depth_m > 0) & (np.abs(scene_depth_m - hand_depth_m) <= tolerance_m)
+
+
 def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_scale: float = 1.0,
-               handedness: str = "right", noise: str = "kinect", fps: float = 30.0,
+               handedness: str | None = None, noise: str = "kinect", fps: float = 30.0,
                size: tuple[int, int] = (640, 480), distance_m: float = 0.6, hand_config=None,
                backend: str = "osmesa", layout: SceneLayout = SceneLayout(),
                kinect: KinectNoise = KinectNoise(), overwrite: bool = False,
-               progress: Callable | None = None) -> SynthResult:
+               progress: Callable | None = None, hand_shape: str = "model", scene: str = "default",
+               scene_spec=None, hand_seed: int | None = None) -> SynthResult:
     """Render a synthetic session of ``motion`` into ``out`` with ``ground_truth.h5``.
 
     ``frames`` at ``fps``; ``seed`` fixes the random motion and the noise (the
@@ -104,15 +138,32 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
     ``handedness``). ``progress(iterable, total)`` wraps the loop over frames.
     Frames are written as they are rendered; the ground truth of every frame
     written is saved even if the run is interrupted.
+
+    ``hand_shape``: ``model`` renders the tracker's 37 primitives (ground truth
+    with poses); ``random`` a :class:`~handtrack_cli.synth.hand_shape.RandomHand` of
+    ``hand_seed`` (default ``seed``; ``hand_scale`` is then ignored: the scale
+    is drawn), whose ground truth is its own skeleton's keypoints (no poses:
+    formats.md 3 keeps poses for the project's own hand model).
+    ``scene``: ``default`` today's kind layout; ``random`` a
+    :class:`~handtrack_cli.synth.random_scene.SceneSpec` (``scene_spec``, or drawn
+    from ``seed``): skin tone, exposure and colour cast, face, forearm,
+    distractor, starting pose and side. ``handedness`` None = right for the
+    default scene, the spec's for a random one.
+
+    Besides the session, writes ``mask/NNNNNN.png`` (8-bit, 255 where the
+    hand is the visible surface, :func:`true_hand_mask`) and ``synth.json``
+    (what was drawn).
     """
-    from ..render.shaded import ShadedRenderer
+    from ..render.shaded import ShadedRenderer  # OpenGL only when rendering
 
     _check(motion in MOTIONS, f"unknown motion {motion!r} (choose from {', '.join(MOTIONS)})")
     _check(noise in NOISE_MODELS, f"unknown noise model {noise!r} (choose from {', '.join(NOISE_MODELS)})")
+    _check(hand_shape in HAND_SHAPES, f"unknown hand shape {hand_shape!r} (choose from {', '.join(HAND_SHAPES)})")
+    _check(scene in SCENES, f"unknown scene {scene!r} (choose from {', '.join(SCENES)})")
     _check(isinstance(frames, int) and frames >= 1, f"frames must be a positive integer, got {frames!r}")
     _check(fps > 0 and np.isfinite(fps), f"fps must be positive, got {fps!r}")
     _check(0.5 <= hand_scale <= 1.6, f"hand scale {hand_scale!r} is not a human hand (want 0.5..1.6)")
-    _check(handedness in ("right", "left"), f"handedness must be 'right' or 'left', got {handedness!r}")
+    _check(handedness in (None, "right", "left"), f"handedness must be 'right' or 'left', got {handedness!r}")
     _check(0.4 <= distance_m <= 0.8, f"distance {distance_m!r} m outside the tracking range 0.4..0.8 m")
     width, height = size
     _check(64 <= width <= 1920 and 48 <= height <= 1440, f"image size {width}x{height} outside 64x48..1920x1440")
@@ -121,48 +172,97 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
         if not overwrite:
             raise SessionError("already holds a session (choose another directory or --overwrite)", out)
 
+    spec = None
+    if scene == "random":
+        spec = scene_spec if scene_spec is not None else draw_scene(seed)
+        if handedness is not None and handedness != spec.handedness:
+            spec = dataclasses.replace(spec, handedness=handedness)
+        handedness = spec.handedness
+    handedness = handedness or "right"
     hand_cfg = dataclasses.replace(hand_config or HandConfig(), hand_scale=float(hand_scale), handedness=handedness)
     model = HandModel.from_config(hand_cfg)
+    hand = RandomHand(seed if hand_seed is None else int(hand_seed), handedness) if hand_shape == "random" else None
+    skeleton = hand.skeleton if hand is not None else model
     mirror = -1.0 if handedness == "left" else 1.0
     intr = intrinsics_for_size(width, height)
     motion_rng = np.random.default_rng([seed, 0])
     noise_rng = np.random.default_rng([seed, 1])
 
-    p0 = open_pose(model, distance_m, intr, width, height)
-    poses = motion_poses(motion, frames, fps, p0, model, motion_rng, mirror)
-    kinematics = model.forward(poses)
-    keypoints, transforms = kinematics.keypoints, kinematics.primitive_transforms
+    p0 = open_pose(skeleton, distance_m, intr, width, height)
+    if spec is not None:
+        p0 = start_pose(p0, spec.start, skeleton, mirror)
+    poses = motion_poses(motion, frames, fps, p0, skeleton, motion_rng, mirror)
+    if hand is not None:
+        keypoints, transforms = hand.keypoints(poses), None
+    else:
+        kinematics = model.forward(poses)
+        keypoints, transforms = kinematics.keypoints, kinematics.primitive_transforms
+    centre0 = keypoints[0].mean(axis=0)
+    if spec is not None:
+        tone = np.asarray(spec.skin_rgb, dtype=np.float64)
+        head = head_centre(spec, centre0, layout.head_centre_m, mirror)
+        head[0] *= mirror   # scene_meshes mirrors x again
+        layout = dataclasses.replace(layout, hand_rgb=tuple(int(c) for c in tone),
+                                     face_rgb=tuple(int(c) for c in np.round(tone * 0.96)),
+                                     head_centre_m=tuple(float(c) for c in head),
+                                     bare_wrist_m=1.0 if spec.forearm == "bare" else layout.bare_wrist_m)
     elbow = p0[POS] + _mirror(layout.elbow_offset_m, mirror)
     source = (f"handtrack {__version__} synth: motion={motion} frames={frames} seed={seed} fps={fps:g} "
-              f"hand_scale={hand_scale:g} handedness={handedness} noise={noise} size={width}x{height} "
-              f"distance={distance_m:g}m")
+              f"hand_scale={hand_scale if hand is None else hand.scale:g} handedness={handedness} noise={noise} "
+              f"size={width}x{height} distance={distance_m:g}m hand_shape={hand_shape}"
+              + (f" hand_seed={hand.seed}" if hand is not None else "")
+              + (f" scene=random({spec.label()})" if spec is not None else " scene=default"))
 
     renderer = ShadedRenderer(width, height, intr, backend=backend)
     written = 0
     try:
-        gain = light_gain(renderer)
+        light = SCENE_LIGHT if spec is not None else 2.0
+        gain = light_gain(renderer, light)
         hand_rgb = _unit_rgb(layout.hand_rgb, gain)
         static = scene_meshes(layout, mirror, gain)
+        if spec is not None and spec.distractor == "ball":
+            static.append((ball_mesh(spec, centre0, mirror), _unit_rgb(layout.hand_rgb, gain), np.eye(4)))
+        elif spec is not None and spec.distractor == "other-hand":
+            other_side = "left" if handedness == "right" else "right"
+            other = RandomHand((seed if hand_seed is None else int(hand_seed)) + 7919, other_side)
+            other_pose = named_pose("open-palm" if seed % 2 else "fist", other_hand_place(centre0, mirror))
+            static.append((other.posed_mesh(other_pose), hand_rgb, np.eye(4)))
+        info = {"format": "handtrack-synth", "version": 1, "source": source, "hand_shape": hand_shape,
+                "hand": hand.describe() if hand is not None else {"shape": "model", "hand_scale": float(hand_scale),
+                                                                  "handedness": handedness},
+                "scene": spec.to_dict() if spec is not None else {"scene": "default"},
+                "mask": f"{MASK_DIR}/NNNNNN.png: 8-bit, 255 where the hand (wrist to fingertips, no forearm) is the "
+                        "visible surface"}
         with SessionWriter(out, width, height, intr, fps=fps, device="synthetic", notes=source,
                            overwrite=overwrite) as writer:
+            (out / SYNTH_INFO).write_text(json.dumps(info, indent=1, default=float))
             indices = range(frames)
             for i in (progress(indices, total=frames) if progress else indices):
-                rgb, z = renderer.render(model, transforms[i], hand_rgb,
-                                         extra=static + forearm_meshes(poses[i], elbow, layout, gain))
+                extra = static + forearm_meshes(poses[i], elbow, layout, gain)
+                if hand is not None:
+                    hand_item = (hand.posed_mesh(poses[i]), hand_rgb, np.eye(4))
+                    rgb, z = renderer.render(None, None, extra=extra + [hand_item], light=light)
+                    _, z_hand = renderer.render(None, None, extra=[hand_item], light=light)
+                else:
+                    rgb, z = renderer.render(model, transforms[i], hand_rgb, extra=extra, light=light)
+                    _, z_hand = renderer.render(model, transforms[i], hand_rgb, light=light)
+                if spec is not None:
+                    rgb = sensor_colour(rgb, spec.gains)
                 if noise == "kinect":
                     depth = kinect_depth(z, intr, noise_rng, kinect)
                     rgb = sensor_rgb(rgb, noise_rng, kinect.rgb_sigma)
                 else:
                     depth = exact_depth(z)
                 writer.write(rgb, depth, timestamp_s=i / fps)
+                _write_mask(out, i, true_hand_mask(z, z_hand))
                 written += 1
                 if written % 10 == 0:
                     writer.flush()
     finally:
         if written:
             write_ground_truth(out / "ground_truth.h5", np.arange(written), keypoints[:written],
-                               poses[:written], source=source)
+                               poses[:written] if hand is None else None, source=source)
         close = getattr(renderer, "close", None)
         if close:
             close()
-    return SynthResult(out, written, poses, keypoints, source)
+    return SynthResult(out, written, poses, keypoints, source, hand, spec)
