@@ -28,6 +28,16 @@ made them. This module makes them:
 :func:`synthesize` writes the session (formats.md 1) and its
 ``ground_truth.h5`` (formats.md 3, keypoints and poses of the exact poses).
 
+Hands and scenes that are not kind (issue 14): ``hand_shape="random"``
+renders a :class:`~handtrack_cli.synth.hand_shape.RandomHand` (not the
+tracker's 37 primitives; ground truth = its own skeleton's keypoints, no
+poses) and ``scene="random"`` a
+:class:`~handtrack_cli.synth.random_scene.SceneSpec` (skin tone, exposure and
+colour cast, face, forearm, distractor, starting pose, side). Every session
+also gets ``mask/NNNNNN.png``, the true hand mask (:func:`true_hand_mask`:
+the hand rendered alone, where it is the visible surface of the whole
+scene), and ``synth.json``, what was drawn.
+
 Pose vectors follow formats.md 2: ``qx qy qz qw`` (scalar last), wrist
 position in the OpenCV camera frame (m), 16 joint angles (rad). Array
 functions take and return numpy arrays; nothing loops over pixels.
