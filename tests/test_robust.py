@@ -19,7 +19,7 @@ from handtrack_cli.render import ShadedRenderer
 from handtrack_cli.rotations import quaternion_to_matrix
 from handtrack_cli.synth import (CASTS, DISTRACTORS, FACE_PLACES, FOREARMS, SCENE_LIGHT, SKIN_TONES, START_POSES,
                                  RandomHand, SceneSpec, draw_scene, intrinsics_for_size, light_gain, open_pose,
-                                 sensor_colour, start_pose, synthesize, tone_table, uv_of)
+                                 read_true_mask, sensor_colour, start_pose, synthesize, tone_table, uv_of)
 from handtrack_cli.synth.random_scene import mahalanobis_radius
 from handtrack_cli.synth.scene import _unit_rgb
 
@@ -173,6 +173,7 @@ def test_every_variation_writes_valid_ground_truth_and_true_masks(tmp_path):
         info = json.loads((res.path / "synth.json").read_text())
         for i in range(res.frames):
             mask = cv2.imread(str(res.path / "mask" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+            assert np.array_equal(read_true_mask(res.path, i), mask > 0)
             depth = cv2.imread(str(res.path / "depth" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
             assert mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 255} and mask.shape == depth.shape
             assert (mask > 0).sum() > 30

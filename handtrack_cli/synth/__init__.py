@@ -53,6 +53,7 @@ from .writer import (
     SYNTH_INFO,
     SynthResult,
     intrinsics_for_size,
+    read_true_mask,
     synthesize,
     true_hand_mask,
 )
@@ -73,6 +74,7 @@ __all__ = [
     "SceneSpec",
     "draw_scene",
     "random_dimensions",
+    "read_true_mask",
     "sensor_colour",
     "start_pose",
     "tone_table",

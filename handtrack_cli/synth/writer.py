@@ -131,6 +131,21 @@ def true_hand_mask(scene_depth_m: np.ndarray, hand_depth_m: np.ndarray, toleranc
     return (hand_depth_m > 0) & (np.abs(scene_depth_m - hand_depth_m) <= tolerance_m)
 
 
+def read_true_mask(session_dir: str | Path, index: int) -> np.ndarray | None:
+    """The true hand mask (H, W) bool of frame ``index`` of a synthetic session, None when it has none.
+
+    ``mask/NNNNNN.png`` (8-bit, 255 = hand) is an optional extra of synthetic
+    sessions: what a hand-isolation stage is measured against (IoU).
+    """
+    path = Path(session_dir) / MASK_DIR / f"{int(index):06d}.png"
+    if not path.exists():
+        return None
+    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if mask is None or mask.ndim != 2:
+        raise SessionError(f"{path.name}: not an 8-bit single-channel mask", path.parent)
+    return mask > 127
+
+
 def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_scale: float = 1.0,
                handedness: str | None = None, noise: str = "kinect", fps: float = 30.0,
                size: tuple[int, int] = (640, 480), distance_m: float = 0.6, hand_config=None,
