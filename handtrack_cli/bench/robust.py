@@ -191,6 +191,22 @@ def make_robust_sequence(root: Path, seq: SuiteSequence, frames: int = ROBUST_FR
     return out
 
 
+def hand_skin_radius(session_dir: Path, skin_model=None, frame: int = 0) -> float | None:
+    """Median Mahalanobis radius, under ``skin_model`` (None = the default), of the UV of the hand's
+    pixels (the true mask) in one frame: where the hand lands for the skin model (weak radius 1.45)."""
+    from ..observe import SkinModel
+    from ..synth import read_true_mask, uv_of
+    from ..synth.random_scene import mahalanobis_radius
+
+    s = Session(session_dir)
+    mask = read_true_mask(session_dir, frame)
+    item = next(iter(s.frames([frame])))
+    if mask is None or not mask.any() or getattr(item, "rgb", None) is None:
+        return None
+    skin = skin_model or SkinModel.load(None)
+    return float(np.median(mahalanobis_radius(uv_of(item.rgb[mask]), skin.mean, skin.covariance)))
+
+
 def frame_errors(output: MethodOutput, truth_frame_index: np.ndarray, truth_keypoints: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Per ground-truth frame: errors (M, 21) mm (NaN where the method gave no estimate) and its status (M,)."""
@@ -261,7 +277,7 @@ def robust_suite(root: Path, budgets=ROBUST_BUDGETS, methods: tuple[str, ...] | 
             path = make_robust_sequence(root, seq, frames, size, base.render.backend)
             info = json.loads((path / "synth.json").read_text())
             made[seq.name] = {"name": seq.name, "motion": seq.motion, "seed": seq.seed, "frames": frames,
-                              "session": str(path), "synth": info}
+                              "session": str(path), "synth": info, "skin_radius": hand_skin_radius(path)}
             sequences.append(made[seq.name])
         record = made[seq.name]
         label = column_label(name, budget)
@@ -319,9 +335,11 @@ def mean_row(result: dict, column: str) -> dict | None:
 
 def scene_label(sequence: dict) -> str:
     sc, hand = sequence["synth"]["scene"], sequence["synth"]["hand"]
+    radius = sequence.get("skin_radius")
+    where = "" if radius is None else f"; hand pixels at skin radius {radius:.1f} (weak threshold 1.45)"
     return (f"{sc['skin_tone']}, x{sc['exposure']:.2f} {sc['cast']}, face {sc['face']}, {sc['forearm']}, "
             f"{sc['distractor']}, start {sc['start']}, {sc['handedness']}; hand scale {hand['scale']:.2f} "
-            f"(told {hand['tracker_hand_scale']:.2f}), DIP/PIP {hand['dip_per_pip']:.2f}")
+            f"(told {hand['tracker_hand_scale']:.2f}), DIP/PIP {hand['dip_per_pip']:.2f}{where}")
 
 
 def robust_markdown(result: dict, plot: str | None = None) -> str:
@@ -339,8 +357,9 @@ def robust_markdown(result: dict, plot: str | None = None) -> str:
         lines.append(f"| {s['name']} | {s['motion']} | {s['seed']} | {cells} |")
     lines.append("| **mean** | | | " + " | ".join(f"**{_cell(mean_row(result, c))}**" for c in cols) + " |")
     lines += ["", "Scenes (skin tone of the Monk scale, exposure and white-balance cast, face, forearm, "
-              "distractor, starting pose, side; the random hand's scale, the scale the tracker is told and the "
-              "hand's DIP/PIP coupling):", ""]
+              "distractor, starting pose, side; the random hand's scale, the scale the tracker is told, the "
+              "hand's DIP/PIP coupling, and the median Mahalanobis radius of the hand's pixels in frame 0 under "
+              "the default skin model):", ""]
     lines += [f"* `{s['name']}` (seed {s['seed']}): {scene_label(s)}" for s in result["sequences"]]
     if plot:
         lines += ["", f"![robust suite: error versus budget]({plot})"]
@@ -455,5 +474,5 @@ def write_worst(result: dict, root: Path, out_dir: Path, n: int, base: Config | 
 
 __all__ = ["ROBUST_SUITE", "ROBUST_FRAMES", "ROBUST_BUDGETS", "SUCCESS_MM", "METHOD_PLUGINS", "SuiteSequence",
            "MethodOutput", "Method", "METHODS", "register_method", "load_plugins", "sequence_config", "run_tracker",
-           "make_robust_sequence", "frame_errors", "score", "columns_for", "column_label", "robust_suite",
+           "make_robust_sequence", "hand_skin_radius", "frame_errors", "score", "columns_for", "column_label", "robust_suite",
            "mean_row", "robust_markdown", "plot_robust", "write_worst"]
