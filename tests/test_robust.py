@@ -9,17 +9,35 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from conftest import CHECK_FORMATS, check_format
+
 from handtrack_cli import bench as robust_suite
 from handtrack_cli.cli import cli
 from handtrack_cli.observe import SkinModel
 from handtrack_cli.pose import named_pose
 from handtrack_cli.render import ShadedRenderer
 from handtrack_cli.rotations import quaternion_to_matrix
-from handtrack_cli.synth import (CASTS, DISTRACTORS, FACE_PLACES, FOREARMS, SCENE_LIGHT, SKIN_TONES, START_POSES,
-                                 RandomHand, SceneSpec, draw_scene, intrinsics_for_size, light_gain, open_pose,
-                                 read_true_mask, sensor_colour, start_pose, synthesize, tone_table, uv_of)
+from handtrack_cli.synth import (
+    CASTS,
+    DISTRACTORS,
+    FACE_PLACES,
+    FOREARMS,
+    SCENE_LIGHT,
+    SKIN_TONES,
+    START_POSES,
+    RandomHand,
+    SceneSpec,
+    draw_scene,
+    intrinsics_for_size,
+    light_gain,
+    open_pose,
+    read_true_mask,
+    sensor_colour,
+    start_pose,
+    synthesize,
+    tone_table,
+    uv_of,
+)
 from handtrack_cli.synth.random_scene import mahalanobis_radius
 from handtrack_cli.synth.scene import _unit_rgb
 

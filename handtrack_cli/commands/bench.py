@@ -15,8 +15,8 @@ import click
 
 from .. import bench as benchmarks
 from ..bench import robust as robust_suite
-from ..config import BUDGETS
 from ..bench.stages import benchmark_render
+from ..config import BUDGETS
 from ..render.platforms import BACKENDS
 from ._common import build_config, config_option, echo, emit_json, parse_size, progress
 

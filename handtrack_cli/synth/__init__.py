@@ -31,7 +31,6 @@ from .noise import (
     sensor_rgb,
     surface_slope_deg,
 )
-from .scene import SKIN_RGB, SceneLayout, forearm_meshes, light_gain, scene_meshes
 from .random_scene import (
     CASTS,
     DISTRACTORS,
@@ -46,6 +45,7 @@ from .random_scene import (
     tone_table,
     uv_of,
 )
+from .scene import SKIN_RGB, SceneLayout, forearm_meshes, light_gain, scene_meshes
 from .writer import (
     HAND_SHAPES,
     MASK_DIR,

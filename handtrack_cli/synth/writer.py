@@ -65,6 +65,7 @@ from ..pose import POS, named_pose
 from .hand_shape import RandomHand
 from .motion import MOTIONS, motion_poses, open_pose, start_pose
 from .noise import NOISE_MODELS, KinectNoise, exact_depth, kinect_depth, sensor_rgb
+from .random_scene import SCENE_LIGHT, ball_mesh, draw_scene, head_centre, other_hand_place, sensor_colour
 from .scene import (
     SceneLayout,
     _mirror,
@@ -73,7 +74,6 @@ from .scene import (
     light_gain,
     scene_meshes,
 )
-from .random_scene import SCENE_LIGHT, ball_mesh, draw_scene, head_centre, other_hand_place, sensor_colour
 
 # ============================================================================================
 # The session
