@@ -19,7 +19,7 @@ PYTEST_ARGS ?=
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 export PIP_NO_INPUT := 1
 
-.PHONY: setup system venv test lint demo bench bench-accuracy example clean
+.PHONY: setup system venv test lint demo bench bench-accuracy bench-robust example clean
 
 setup: system $(STAMP)
 
@@ -85,6 +85,11 @@ bench: setup
 
 bench-accuracy: setup
 	$(HT) bench accuracy --markdown docs/benchmarks.md --plot docs/accuracy_vs_budget.png
+
+# The robust suite (random hands, random scenes; about an hour on 2 cores): the baseline of issues 15 and 16.
+bench-robust: setup
+	$(HT) bench accuracy --suite robust --markdown docs/benchmarks.md --plot docs/robust_accuracy.png \
+		--worst 2 out/robust_worst
 
 # Regenerates the bundled example session (repo code only; never hand-edited).
 example: setup
