@@ -41,8 +41,6 @@ from handtrack_cli.synth import (
 from handtrack_cli.synth.random_scene import mahalanobis_radius
 from handtrack_cli.synth.scene import _unit_rgb
 
-needs_checker = pytest.mark.skipif(not CHECK_FORMATS.exists(), reason="../shared/tools/check_formats.py not present")
-
 
 def _pose_at(distance_m: float) -> np.ndarray:
     p = named_pose("open-palm", (0.0, 0.09, distance_m))
@@ -174,10 +172,12 @@ def test_draw_scene_is_reproducible_and_fixes_fields():
         SceneSpec(seed=0, face="above")
 
 
-@needs_checker
 def test_every_variation_writes_valid_ground_truth_and_true_masks(tmp_path):
     """Sessions of every face place, forearm, distractor, start and side (random hand and scene) and of the
-    model hand pass the format check; the mask marks the visible hand and nothing else."""
+    model hand pass the format checks (``handtrack check``, and the reference checker when ../shared is
+    there); the mask marks the visible hand and nothing else."""
+    from handtrack_cli.io import check_session, check_truth
+
     sessions = [synthesize(tmp_path / "model", "wave", 2, 3, size=(96, 72))]
     for i, start in enumerate(START_POSES):
         spec = SceneSpec(seed=40 + i, skin_tone=list(SKIN_TONES)[i], cast=list(CASTS)[i], exposure=0.7 + 0.15 * i,
@@ -186,8 +186,10 @@ def test_every_variation_writes_valid_ground_truth_and_true_masks(tmp_path):
         sessions.append(synthesize(tmp_path / f"s{i}", "random", 2, 11, size=(96, 72), hand_shape="random",
                                    scene="random", scene_spec=spec))
     for res in sessions:
-        check_format("session", res.path)
-        check_format("truth", res.path / "ground_truth.h5")
+        assert check_session(res.path) == [] and check_truth(res.path / "ground_truth.h5") == []
+        if CHECK_FORMATS.exists():
+            check_format("session", res.path)
+            check_format("truth", res.path / "ground_truth.h5")
         info = json.loads((res.path / "synth.json").read_text())
         for i in range(res.frames):
             mask = cv2.imread(str(res.path / "mask" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
