@@ -376,10 +376,11 @@ def plot_robust(result: dict, path: Path) -> None:
     budgets = [b for b in result["budgets"]]
     x = [int(np.prod(BUDGETS[b])) for b in budgets]
     fig, ax = plt.subplots(figsize=(7.5, 4.5), dpi=110)
-    for s in result["sequences"]:
+    for i, s in enumerate(result["sequences"]):
         y = [next((r["mean_mm"] for r in runs if r["sequence"] == s["name"] and r["method"] == "tracker"
                    and r["budget"] == b), np.nan) for b in budgets]
-        ax.plot(x, y, marker="o", lw=1, alpha=0.6, label=s["name"])
+        ax.plot(x, y, marker="os^v"[i // 10 % 4], ls=("-", "--", ":")[i // 10 % 3], lw=1, alpha=0.7,
+                label=s["name"])   # ten colours, then another marker and line style
     mean = [np.mean([r["mean_mm"] for r in runs if r["method"] == "tracker" and r["budget"] == b] or [np.nan])
             for b in budgets]
     ax.plot(x, mean, marker="s", color="black", lw=2.5, label="tracker, mean")
