@@ -1,0 +1,157 @@
+"""The Dask glue: a local cluster on 127.0.0.1, or a connection to a scheduler, and tasks sent to it.
+
+``--jobs N`` (N > 1) starts a :class:`distributed.LocalCluster` of N worker
+processes with one thread each, listening on 127.0.0.1 only, with no
+dashboard; ``--scheduler ADDRESS`` connects to a running ``dask scheduler``
+(``tcp://`` or ``tls://``). A Dask scheduler runs whatever it is sent, so it
+belongs on a private network or behind TLS: a ``tls://`` address uses Dask's
+security settings, from the flags (``--tls-ca-file``, ``--tls-cert``,
+``--tls-key``) or else from Dask's configuration (``distributed.comm.tls.*``).
+
+Each task is submitted with ``retries`` (an exception other than an input
+error is retried that often); a task whose worker dies is rerun on another
+worker by the scheduler, up to ``distributed.scheduler.allowed-failures``
+worker deaths (Dask's default 3) before it is reported as failed.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import uuid
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from ..errors import HandtrackError
+from .execution import TaskResult, run_task
+from .planning import Task
+
+CONNECT_TIMEOUT_S = 5.0
+TASK_RETRIES = 1
+POLL_S = 0.5
+
+
+class SchedulerError(HandtrackError):
+    """A Dask scheduler that cannot be reached or refuses the connection."""
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """Certificates for a ``tls://`` scheduler (PEM files); all None: from Dask's configuration."""
+
+    ca_file: str | None = None
+    cert: str | None = None
+    key: str | None = None
+
+    def security(self):
+        from distributed.security import Security
+
+        if not (self.ca_file or self.cert or self.key):
+            return Security()  # distributed.comm.tls.* from Dask's configuration
+        if not (self.ca_file and self.cert):
+            raise SchedulerError("--tls-ca-file and --tls-cert are needed together (--tls-key when the key is "
+                                 "not in the certificate file)")
+        return Security(tls_ca_file=self.ca_file, tls_client_cert=self.cert, tls_client_key=self.key,
+                        require_encryption=True)
+
+
+def _quiet_dask(verbose: bool) -> None:
+    level = logging.INFO if verbose else logging.CRITICAL
+    for name in ("distributed", "tornado", "bokeh"):
+        logging.getLogger(name).setLevel(level)
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{e.__class__.__name__}: {text[0]}" if text else e.__class__.__name__
+
+
+@contextmanager
+def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFiles(), verbose: bool = False,
+                render_workers: int = 1, timeout_s: float = CONNECT_TIMEOUT_S):
+    """A ``distributed.Client`` on a local cluster of ``jobs`` processes, or on ``scheduler``;
+    closed (and the local cluster stopped) on exit. Yields (client, description)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    _quiet_dask(verbose)
+    cluster = None
+    if scheduler:
+        if not (scheduler.startswith("tcp://") or scheduler.startswith("tls://")):
+            raise SchedulerError(f"scheduler address {scheduler!r} must start with tcp:// or tls://")
+        security = tls.security() if scheduler.startswith("tls://") else None
+        try:
+            client = Client(scheduler, security=security, timeout=f"{timeout_s}s", set_as_default=False)
+        except Exception as e:  # OSError, TimeoutError, TLS errors: all one line
+            raise SchedulerError(f"cannot connect to the Dask scheduler at {scheduler} within {timeout_s:g} s "
+                                 f"({_first_line(e)})") from None
+        description = f"Dask scheduler {scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
+    else:
+        # render processes inside a task need non-daemonic worker processes
+        with dask.config.set({"distributed.worker.daemon": render_workers <= 1}):
+            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, silence_logs=logging.CRITICAL if not verbose
+                                   else logging.INFO)
+        client = Client(cluster, set_as_default=False)
+        description = f"local Dask cluster of {jobs} processes on {cluster.scheduler_address}"
+    try:
+        yield client, description
+    finally:
+        try:
+            client.close(timeout=10)
+        finally:
+            if cluster is not None:
+                cluster.close(timeout=10)
+
+
+class DaskExecutor:
+    """Runs tasks on a Dask client; :meth:`run` yields (task, result) as they finish and None every
+    ``POLL_S`` seconds in between (for progress)."""
+
+    def __init__(self, client, description: str):
+        self.client, self.description = client, description
+        self._futures = []
+
+    def run(self, tasks: list[Task], on_row=None):
+        token = uuid.uuid4().hex[:8]
+        finished: queue.Queue = queue.Queue()
+        futures = {}
+        for t in tasks:
+            f = self.client.submit(run_task, t, key=f"{t.key}-{token}", pure=False, retries=TASK_RETRIES)
+            futures[f.key] = (f, t)
+            f.add_done_callback(lambda f: finished.put(f.key))  # called in the client's event loop thread
+        self._futures = [f for f, _ in futures.values()]
+        left = len(futures)
+        while left:
+            try:
+                key = finished.get(timeout=POLL_S)
+            except queue.Empty:
+                yield None
+                continue
+            left -= 1
+            f, task = futures[key]
+            if f.status == "finished":
+                yield task, f.result()
+            else:
+                exc = f.exception() if f.status == "error" else None
+                why = _first_line(exc) if exc is not None else f"the task was {f.status}"
+                if exc is not None and exc.__class__.__name__ == "KilledWorker":
+                    why = f"its worker died too often while running it ({why})"
+                yield task, TaskResult(error=why)
+
+    def cancel(self) -> None:
+        if self._futures:
+            self.client.cancel(self._futures, force=True)
+
+
+class SerialExecutor:
+    """Runs tasks one after another in this process (``--jobs 1``: no Dask at all)."""
+
+    description = "serial (this process)"
+
+    def run(self, tasks: list[Task], on_row=None):
+        for t in tasks:
+            yield t, run_task(t, on_row=(lambda rows, t=t: on_row(t, rows)) if on_row else None)
+
+    def cancel(self) -> None:
+        pass

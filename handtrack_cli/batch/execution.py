@@ -1,0 +1,177 @@
+"""One task on a worker: track a session (or a chunk of one) into a temporary file, renamed when whole.
+
+:func:`run_task` is what a Dask worker (or the serial loop) calls. It builds
+its own :class:`~handtrack_cli.tracker.Tracker`, so each worker process
+creates and owns its GL context, and it reads everything from the task and
+shared storage. It follows ``track --resume``: an existing ``.part`` file
+written with the same configuration is continued from its last row (the
+tracker's per-frame random streams make the rows those of an uninterrupted
+run); an unreadable one (a worker killed while writing it) is started afresh.
+When the last frame is written the file is renamed to its final name, so a
+finished name always holds a whole result.
+
+Errors of the input (:class:`~handtrack_cli.errors.HandtrackError`: a corrupt
+session, a bad skin model) are returned as the task's one-line error, not
+raised, so Dask does not retry what cannot succeed; anything else raises
+and Dask retries it (``retries``) or reruns it elsewhere when its worker dies.
+
+GPU workers: with ``render.backend = "egl"``, a worker whose environment sets
+``EGL_DEVICE_ID`` renders on that EGL device (``render.egl_device``), so each
+``dask worker`` of a multi-GPU machine can be given its own GPU.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..config import Config, from_dict
+from ..errors import FormatError, HandtrackError
+from ..io import STATUS_NAMES, PosesWriter, Poses, read_poses
+from ..session import Session
+from ..skin import SkinModel
+from ..tracker import STAGES, Tracker, track_session
+from .planning import Task
+
+EGL_DEVICE_VARIABLE = "EGL_DEVICE_ID"
+# keys that choose hardware, not results: a file written on another GPU is still resumable
+HARDWARE_KEYS = (("render", "egl_device"),)
+
+
+@dataclass
+class TaskResult:
+    """What a task reports back (small, picklable)."""
+
+    rows: int = 0  # rows in the task's file
+    seconds: float = 0.0  # wall time of the task, s
+    tracking_s: float = 0.0  # sum of the rows' timing/total, s
+    resumed_from: int = 0  # rows that were already there
+    status_counts: dict[str, int] = field(default_factory=dict)
+    worker: str = ""
+    error: str = ""  # one line, when the task failed
+
+
+def config_differences(a: Config | dict, b: Config | dict, ignore=HARDWARE_KEYS) -> list[str]:
+    """``section.key: a vs b`` for every value that differs (``ignore``: (section, key) pairs)."""
+    da = a.to_dict() if isinstance(a, Config) else a
+    db = b.to_dict() if isinstance(b, Config) else b
+    return [f"{s}.{k}: {da[s].get(k)!r} vs {db.get(s, {}).get(k)!r}" for s in da for k in da[s]
+            if (s, k) not in ignore and da[s].get(k) != db.get(s, {}).get(k)]
+
+
+def worker_config(cfg: Config, environ=os.environ) -> Config:
+    """``cfg`` with this worker's EGL device (``EGL_DEVICE_ID``) when it renders with EGL."""
+    device = environ.get(EGL_DEVICE_VARIABLE, "").strip()
+    if cfg.render.backend == "egl" and device:
+        try:
+            return cfg.override({"render.egl_device": int(device)})
+        except ValueError:
+            raise HandtrackError(f"{EGL_DEVICE_VARIABLE}={device!r} on worker {worker_name()} is not an integer")
+    return cfg
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def resume_point(done: Poses) -> tuple[np.ndarray | None, np.ndarray | None, int | None]:
+    """(last pose, the pose before it, last frame index) of rows already written, as ``track --resume``
+    continues them: a pose is carried only from a tracked or re-initialised row."""
+    if not len(done):
+        return None, None, None
+    last = done.poses[-1] if done.status[-1] in (0, 2) else None
+    before = None
+    if len(done) > 1 and done.status[-2] in (0, 2) and done.status[-1] == 0:
+        before = done.poses[-2]
+    return last, before, int(done.frame_index[-1])
+
+
+def count_rows(path: str | Path) -> int | None:
+    """Complete rows of a ``poses.h5`` being written (``frame_index``'s length), None if unreadable."""
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            return int(f["frame_index"].shape[0])
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def summarise(poses: Poses) -> tuple[float, dict[str, int]]:
+    """(summed timing/total s, rows per status name) of a result."""
+    total = float(np.sum(poses.timing.get("total", np.zeros(0))))
+    values, counts = np.unique(poses.status, return_counts=True)
+    return total, {STATUS_NAMES.get(int(v), str(int(v))): int(c) for v, c in zip(values, counts)}
+
+
+def run_task(task: Task, on_row=None) -> TaskResult:
+    """Track ``task`` (see the module docstring); ``on_row(rows)`` is told of each written row."""
+    t0 = time.perf_counter()
+    try:
+        return _run(task, on_row, t0)
+    except HandtrackError as e:
+        return TaskResult(seconds=time.perf_counter() - t0, worker=worker_name(), error=str(e))
+
+
+def _run(task: Task, on_row, t0: float) -> TaskResult:
+    final, part = Path(task.output), Path(task.partial)
+    if final.exists():  # finished by an earlier attempt whose report was lost
+        done = read_poses(final)
+        tracking_s, counts = summarise(done)
+        return TaskResult(len(done), time.perf_counter() - t0, tracking_s, len(done), counts, worker_name())
+    cfg = worker_config(from_dict(json.loads(task.config_json)))
+    session = Session(task.session)
+    if task.end > len(session):
+        raise HandtrackError(f"has {len(session)} frames, the batch planned {task.end} (changed since?)",
+                             task.session)
+    frames = list(range(task.tracked_from, task.end))
+    skin_model = SkinModel.from_config(cfg.skin)
+    resume, state, already = False, (None, None), 0
+    if part.exists():
+        try:
+            done = read_poses(part)
+            stored = json.loads(done.attrs.get("config", "{}"))
+            if config_differences(cfg, stored) or done.attrs.get("session") != task.session:
+                raise FormatError("written for another configuration or session")
+            last, before, last_frame = resume_point(done)
+            if last_frame is not None:
+                frames = [i for i in frames if i > last_frame]
+            resume, state, already = True, (last, before), len(done)
+        except FormatError:
+            part.unlink()  # a file a killed worker left unreadable, or a stale one: nothing of this task's
+    part.parent.mkdir(parents=True, exist_ok=True)
+    tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
+    writer = None
+    try:
+        attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": task.session,
+                 "hand_model": json.dumps(tracker.model.to_dict()),
+                 "batch_task": json.dumps({"name": task.name, "chunk": task.chunk, "tracked_from": task.tracked_from,
+                                           "first": task.first, "end": task.end})}
+        writer = PosesWriter(part, STAGES, attrs, resume=resume)
+        rows = len(writer)
+
+        def counted(frames_):
+            nonlocal rows
+            for i in frames_:
+                yield i
+                rows += 1
+                if on_row:
+                    on_row(rows)
+
+        track_session(session, cfg, frames, writer=writer, resume=state, tracker=tracker,
+                      progress=counted if on_row else None)
+    finally:
+        tracker.close()
+        if writer is not None:
+            writer.close()
+    done = read_poses(part)
+    if len(done) != task.frames or int(done.frame_index[-1]) != task.end - 1:
+        raise RuntimeError(f"{part}: {len(done)} rows after tracking, want {task.frames}")
+    os.replace(part, final)
+    tracking_s, counts = summarise(done)
+    return TaskResult(len(done), time.perf_counter() - t0, tracking_s, already, counts, worker_name())

@@ -1,0 +1,49 @@
+"""Joining the chunks of a session into one ``poses.h5``.
+
+Chunk k of a session tracked frames ``[tracked_from, end)`` and keeps
+``[first, end)``: the warm-up rows before ``first`` are dropped, so the joined
+file has exactly one row per frame, in order. The rule for chunked rows: the
+rows of chunk k are those of ``track --start TRACKED_FROM --end END`` on the
+session alone; the first chunk's are therefore those of a whole ``track`` run,
+and a later chunk's rows differ from a whole run's only where its
+re-initialisation at ``tracked_from`` has not yet converged to the same
+track (near a chunk's start). The joined file records the chunks in its
+``batch_chunks`` attribute (JSON: first, end, tracked_from of each).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from ..errors import FormatError
+from ..io import PoseRow, PosesWriter, read_poses
+from ..tracker import STAGES
+from .manifest import ChunkEntry
+
+
+def join_chunks(chunk_files: list[Path], chunks: list[ChunkEntry], output: str | Path) -> int:
+    """Write ``output`` (via ``output.part``, renamed when whole) from the chunks' files; returns rows."""
+    output = Path(output)
+    part = output.with_name(output.name + ".part")
+    parts = [read_poses(p) for p in chunk_files]
+    attrs = {k: v for k, v in parts[0].attrs.items()
+             if k in ("config", "skin_model", "hand_model", "session")}
+    attrs["batch_chunks"] = json.dumps([{"first": c.first, "end": c.end, "tracked_from": c.tracked_from}
+                                        for c in chunks])
+    part.unlink(missing_ok=True)
+    rows = 0
+    with PosesWriter(part, STAGES, attrs) as writer:
+        for path, poses, chunk in zip(chunk_files, parts, chunks):
+            keep = [i for i, f in enumerate(poses.frame_index) if chunk.first <= f < chunk.end]
+            if [int(poses.frame_index[i]) for i in keep] != list(range(chunk.first, chunk.end)):
+                raise FormatError(f"chunk holds frames {poses.frame_index[keep[:1]]}.. , want "
+                                  f"{chunk.first}..{chunk.end - 1}", path)
+            for i in keep:
+                writer.append(PoseRow(int(poses.frame_index[i]), poses.poses[i], poses.keypoints[i],
+                                      float(poses.score[i]), poses.energy[i], int(poses.status[i]),
+                                      {s: float(poses.timing[s][i]) for s in STAGES if s in poses.timing}))
+                rows += 1
+    os.replace(part, output)
+    return rows
