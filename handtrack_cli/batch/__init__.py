@@ -9,7 +9,7 @@ scheduler, TLS) and :mod:`.runner` (the batch loop that keeps the manifest
 current).
 """
 
-from .cluster import DaskExecutor, SchedulerError, SerialExecutor, TlsFiles, dask_client
+from .cluster import DaskExecutor, DaskProcesses, SchedulerError, SerialExecutor, TlsFiles, dask_client
 from .execution import EGL_DEVICE_VARIABLE, TaskResult, config_differences, count_rows, resume_point, run_task
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, ChunkEntry, Manifest, SessionEntry, load_manifest
@@ -17,7 +17,7 @@ from .planning import Task, assign_names, expand_sources, plan_chunks
 from .runner import BatchFailed, BatchOutcome, Interrupted, plan_batch, run_batch
 
 __all__ = [
-    "BatchFailed", "BatchOutcome", "ChunkEntry", "DONE", "DaskExecutor", "EGL_DEVICE_VARIABLE", "FAILED",
+    "BatchFailed", "BatchOutcome", "ChunkEntry", "DONE", "DaskExecutor", "DaskProcesses", "EGL_DEVICE_VARIABLE", "FAILED",
     "Interrupted", "Manifest", "PENDING", "RUNNING", "SchedulerError", "SerialExecutor", "SessionEntry", "Task",
     "TaskResult", "TlsFiles", "assign_names", "config_differences", "count_rows", "dask_client",
     "expand_sources", "join_chunks", "load_manifest", "plan_batch", "plan_chunks", "resume_point", "run_batch",

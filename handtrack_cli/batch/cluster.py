@@ -21,6 +21,7 @@ import queue
 import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 
 from ..errors import HandtrackError
 from .execution import TaskResult, run_task
@@ -155,3 +156,55 @@ class SerialExecutor:
 
     def cancel(self) -> None:
         pass
+
+
+class DaskProcesses:
+    """A ``dask scheduler`` and ``workers`` ``dask worker`` processes on 127.0.0.1, as a cluster's
+    machines would run them (one thread and no nanny per worker); for tests and benchmarks.
+
+    ``address`` is the scheduler's; :meth:`close` kills every process. Logs go
+    to ``folder/dask.log``.
+    """
+
+    def __init__(self, folder: str | Path, workers: int, timeout_s: float = 120.0):
+        import os
+        import socket
+        import subprocess
+        import sys
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        dask = str(Path(sys.executable).with_name("dask"))
+        env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        self.address = f"tcp://127.0.0.1:{port}"
+        self._log = open(folder / "dask.log", "w")
+        out = dict(stdout=self._log, stderr=self._log, env=env, cwd=folder)
+        self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                           "--no-dashboard"], **out)
+        self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--no-nanny",
+                                          "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{i}",
+                                          "--death-timeout", "60"], **out) for i in range(workers)]
+        try:
+            from distributed import Client
+
+            with Client(self.address, timeout=f"{timeout_s}s", set_as_default=False) as c:
+                c.wait_for_workers(workers, timeout=timeout_s)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        for p in [*self.workers, self.scheduler]:
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=30)
+        self._log.close()
+
+    def __enter__(self) -> "DaskProcesses":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

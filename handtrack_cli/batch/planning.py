@@ -72,13 +72,15 @@ def assign_names(paths: list[Path], known: dict[str, str] | None = None) -> dict
     """``{absolute path: output name}``: the folder's name, made unique with parent folder names.
 
     ``known`` (path -> name, from an earlier run's manifest) is kept as it is;
-    a new session never takes a name already given.
+    a new session never takes a name already given, and one whose folder name
+    an earlier session had gets its parents' names too.
     """
     known = dict(known or {})
     names = {str(p): known[str(p)] for p in paths if str(p) in known}
     taken = set(known.values())
     new = [p for p in paths if str(p) not in names]
     depth = {str(p): 1 for p in new}
+    known_folders = {Path(k).name for k in known}  # a folder name an earlier session had is ambiguous too
 
     def candidate(p: Path) -> str:
         parts = p.parts[-depth[str(p)]:]
@@ -89,7 +91,8 @@ def assign_names(paths: list[Path], known: dict[str, str] | None = None) -> dict
         counts: dict[str, int] = {}
         for c in cands.values():
             counts[c] = counts.get(c, 0) + 1
-        clash = [p for p in new if counts[cands[str(p)]] > 1 or cands[str(p)] in taken]
+        clash = [p for p in new if counts[cands[str(p)]] > 1 or cands[str(p)] in taken
+                 or (depth[str(p)] == 1 and p.name in known_folders)]
         if not clash:
             break
         grown = False

@@ -1,0 +1,261 @@
+"""``handtrack batch`` end to end (issue 17): real sessions, real Dask schedulers and workers on 127.0.0.1.
+
+Sessions are made by the real ``handtrack synth`` (160x120, a few frames) and
+tracked with a small budget; every result is compared row for row with
+``track --workers 1`` run on the session alone. Dask processes are started by
+the tests (``dask scheduler``, ``dask worker --no-nanny``), listen on
+127.0.0.1 only, and are killed at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handtrack_cli.batch import DaskProcesses, assign_names, expand_sources, load_manifest, plan_chunks
+from handtrack_cli.cli import main
+from handtrack_cli.io import read_poses
+
+from conftest import CHECK_FORMATS, REPO, check_format
+
+pytestmark = pytest.mark.xdist_group("batch")
+
+FRAMES = 8
+ROWS = ("frame_index", "poses", "keypoints", "score", "energy", "status")
+SMALL = """[pso]\nparticles = 8\ngenerations = 4\n[init]\nparticles = 16\ngenerations = 6\n"""
+BOUND_S = 120  # a bound on every wait for a process, never a speed assert
+
+
+def same_rows(a, b, rows_a=slice(None), rows_b=slice(None)) -> bool:
+    return all(np.array_equal(getattr(a, k)[rows_a], getattr(b, k)[rows_b], equal_nan=True) for k in ROWS)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("batch")
+    (root / "small.toml").write_text(SMALL)
+    for name, motion, seed, frames in (("wave", "wave", 1, FRAMES), ("fist", "fist", 2, FRAMES),
+                                       ("other/wave", "rotate", 3, FRAMES), ("long", "wave", 4, 12)):
+        assert main(["-q", "synth", str(root / name), "--motion", motion, "--frames", str(frames), "--seed",
+                     str(seed), "--size", "160x120"]) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def reference(work) -> dict[str, object]:
+    """Serial ``track --workers 1`` of each session alone, read back."""
+    out = {}
+    for name in ("wave", "fist", "other/wave", "long"):
+        path = work / f"ref_{name.replace('/', '_')}.h5"
+        assert main(["-q", "track", str(work / name), "-o", str(path), "--config", str(work / "small.toml"),
+                     "--workers", "1"]) == 0
+        out[name] = read_poses(path)
+    return out
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def cluster(work):
+    d = DaskProcesses(work / "cluster", workers=2)
+    yield d
+    d.close()
+
+
+def batch(*args) -> int:
+    return main(["-q", "batch", *map(str, args)])
+
+
+# --- planning -----------------------------------------------------------------------------------------
+
+def test_names_are_folder_names_made_unique_by_their_parents(tmp_path):
+    """Sessions sharing a folder name get their parents' names; names given before are kept."""
+    paths = [Path("/d/a/wave"), Path("/d/b/wave"), Path("/d/fist")]
+    assert assign_names(paths) == {"/d/a/wave": "a_wave", "/d/b/wave": "b_wave", "/d/fist": "fist"}
+    again = assign_names(paths + [Path("/e/a/wave")], known={"/d/a/wave": "a_wave", "/d/b/wave": "b_wave"})
+    assert again["/d/a/wave"] == "a_wave" and again["/e/a/wave"] == "e_a_wave" and again["/d/fist"] == "fist"
+
+
+def test_chunks_cover_every_frame_once_with_warm_up_before_all_but_the_first():
+    """Chunks of C frames tile the session; each after the first starts OVERLAP frames earlier."""
+    chunks = plan_chunks(12, 5, 2)
+    assert [(c.first, c.end, c.tracked_from) for c in chunks] == [(0, 5, 0), (5, 10, 3), (10, 12, 8)]
+    assert [(c.first, c.end) for c in plan_chunks(4, 5, 2)] == [(0, 4)]
+
+
+def test_sources_from_globs_and_a_list_file(tmp_path):
+    """Globs expand to directories and ``@list.txt`` lines are relative to the list; duplicates go."""
+    for n in ("s1", "s2", "t1"):
+        (tmp_path / n).mkdir()
+    (tmp_path / "list.txt").write_text("# sessions\ns2\nt*\n\n")
+    got = expand_sources([str(tmp_path / "s*"), "@" + str(tmp_path / "list.txt")])
+    assert [p.name for p in got] == ["s1", "s2", "t1"]
+    with pytest.raises(Exception, match="matches no directory"):
+        expand_sources([str(tmp_path / "none*")])
+
+
+# --- against a Dask scheduler and workers ------------------------------------------------------------
+
+def test_three_sessions_on_a_dask_cluster_give_the_rows_of_serial_track(work, reference, cluster, capsys):
+    """Three sessions (two sharing a name) on a scheduler with two workers: rows equal to ``track``'s."""
+    out = work / "out_cluster"
+    assert batch(work / "wave", work / "fist", work / "other" / "wave", "-o", out, "--config",
+                 work / "small.toml", "--scheduler", cluster.address) == 0
+    m = load_manifest(out)
+    names = {s.name: s for s in m.sessions}
+    assert set(names) == {f"{work.name}_wave", "fist", "other_wave"}
+    for s in m.sessions:
+        assert s.state == "done" and s.rows == FRAMES and not s.error
+        key = {"fist": "fist", "other_wave": "other/wave"}.get(s.name, "wave")
+        got = read_poses(out / f"{s.name}.h5")
+        assert same_rows(got, reference[key]), s.name
+        assert json.loads(got.attrs["config"]) == m.config
+    if CHECK_FORMATS.exists():
+        check_format("poses", out / "fist.h5")
+    assert not list(out.glob("*.part"))
+
+
+def test_a_rerun_does_no_work_and_exits_0(work, reference, cluster, capsys):
+    """Re-running a finished batch tracks nothing, rewrites no result and exits 0."""
+    out = work / "out_rerun"
+    args = [work / "wave", work / "fist", "-o", out, "--config", work / "small.toml", "--jobs", "1"]
+    assert batch(*args) == 0
+    mtimes = {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")}
+    capsys.readouterr()
+    assert main(["batch", *map(str, args)]) == 0
+    assert "0 tasks run, 0 frames tracked" in capsys.readouterr().out
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.h5")} == mtimes
+    m = load_manifest(out)
+    assert m.runs[-1]["frames"] == 0 and all(s.state == "done" for s in m.sessions)
+
+
+def test_a_corrupt_session_is_reported_and_the_others_finish(work, reference, cluster, capsys):
+    """A session whose session.json is garbage fails with its one-line error in batch.json; the rest finish."""
+    bad = work / "corrupt"
+    bad.mkdir(exist_ok=True)
+    (bad / "rgb").mkdir(exist_ok=True)
+    (bad / "depth").mkdir(exist_ok=True)
+    (bad / "session.json").write_text("{not json")
+    out = work / "out_corrupt"
+    capsys.readouterr()
+    code = batch(work / "fist", bad, "-o", out, "--config", work / "small.toml", "--scheduler", cluster.address)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("handtrack: error: ") and "\n" not in err, err
+    assert "1 of 2 sessions failed" in err and "corrupt" in err
+    m = load_manifest(out)
+    states = {s.name: (s.state, s.error) for s in m.sessions}
+    assert states["fist"] == ("done", "")
+    assert states["corrupt"][0] == "failed" and "session.json" in states["corrupt"][1]
+    assert same_rows(read_poses(out / "fist.h5"), reference["fist"])
+
+
+def test_killing_a_worker_mid_task_still_gives_complete_identical_results(work, reference, tmp_path):
+    """SIGKILL of the worker writing a result: its task is rerun elsewhere and every row is as ``track``'s."""
+    d = DaskProcesses(tmp_path / "cluster", workers=2)
+    try:
+        out = tmp_path / "out"
+        cmd = [sys.executable, "-m", "handtrack_cli.cli", "-q", "batch", str(work / "wave"), str(work / "fist"),
+               str(work / "long"), "-o", str(out), "--config", str(work / "small.toml"), "--scheduler", d.address]
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        victim = None
+        deadline = time.monotonic() + BOUND_S
+        while victim is None and time.monotonic() < deadline and proc.poll() is None:
+            for w in d.workers:
+                open_parts = [os.readlink(f) for f in Path(f"/proc/{w.pid}/fd").glob("*")
+                              if _link(f).endswith(".h5.part")] if w.poll() is None else []
+                if open_parts and _rows(open_parts[0]) >= 2:
+                    victim = w
+                    w.kill()
+                    break
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate(timeout=BOUND_S)
+        assert victim is not None, "no worker was caught writing a result"
+        assert proc.returncode == 0, stderr
+        m = load_manifest(out)
+        for s in m.sessions:
+            assert s.state == "done", (s.name, s.error)
+            assert same_rows(read_poses(out / f"{s.name}.h5"), reference[s.name]), s.name
+    finally:
+        d.close()
+
+
+def _link(f: Path) -> str:
+    try:
+        return os.readlink(f)
+    except OSError:
+        return ""
+
+
+def _rows(path: str) -> int:
+    from handtrack_cli.batch import count_rows
+
+    return count_rows(path) or 0
+
+
+def test_a_bad_scheduler_address_is_a_one_line_error_within_seconds(work, tmp_path):
+    """Nothing listens at the address: one line naming it, exit 2, well before a minute."""
+    address = f"tcp://127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "handtrack_cli.cli", "batch", str(work / "fist"), "-o",
+                        str(tmp_path / "out"), "--scheduler", address], cwd=REPO, capture_output=True, text=True,
+                       timeout=BOUND_S)
+    elapsed = time.monotonic() - t0
+    err = r.stderr.strip()
+    assert r.returncode == 2 and err.startswith("handtrack: error: ") and "\n" not in err, err
+    assert address in err and "Traceback" not in err
+    assert elapsed < 60, elapsed  # the connection timeout is 5 s; a bound, not a speed assert
+
+
+# --- local processes ---------------------------------------------------------------------------------
+
+def test_jobs_start_a_local_cluster_and_a_chunked_run_joins_correctly(work, reference, tmp_path):
+    """--jobs 2 --chunk 5 --overlap 2 on a 12-frame session: rows are those of ``track`` over each
+    chunk's frames with its warm-up rows dropped; the first chunk's are the whole run's."""
+    out = tmp_path / "out"
+    assert batch(work / "long", "-o", out, "--config", work / "small.toml", "--jobs", "2", "--chunk", "5",
+                 "--overlap", "2") == 0
+    joined = read_poses(out / "long.h5")
+    assert joined.frame_index.tolist() == list(range(12))
+    assert json.loads(joined.attrs["batch_chunks"])[1] == {"first": 5, "end": 10, "tracked_from": 3}
+    assert same_rows(joined, reference["long"], slice(0, 5), slice(0, 5))
+    for start, first, end in ((3, 5, 10), (8, 10, 12)):
+        ref = tmp_path / f"ref_{start}.h5"
+        assert main(["-q", "track", str(work / "long"), "-o", str(ref), "--config", str(work / "small.toml"),
+                     "--workers", "1", "--start", str(start), "--end", str(end)]) == 0
+        assert same_rows(joined, read_poses(ref), slice(first, end), slice(first - start, None))
+    assert not (out / ".chunks").exists()
+    m = load_manifest(out)
+    assert "127.0.0.1" in m.executor and [c.state for c in m.sessions[0].chunks] == ["done"] * 3
+
+
+def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work, reference, tmp_path):
+    """SIGINT mid-batch: exit 130, batch.json says what is left; the re-run resumes to ``track``'s rows."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "handtrack_cli.cli", "-q", "batch", str(work / "long"), str(work / "fist"), "-o",
+           str(out), "--config", str(work / "small.toml"), "--jobs", "1"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + BOUND_S
+    while time.monotonic() < deadline and proc.poll() is None and _rows(str(out / "long.h5.part")) < 3:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=BOUND_S)
+    assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    m = load_manifest(out)
+    assert {s.name: s.state for s in m.sessions} == {"long": "pending", "fist": "pending"}
+    assert (out / "long.h5.part").exists() and not (out / "long.h5").exists()
+    assert subprocess.run(cmd, cwd=REPO, capture_output=True, timeout=BOUND_S).returncode == 0
+    assert same_rows(read_poses(out / "long.h5"), reference["long"])
+    assert same_rows(read_poses(out / "fist.h5"), reference["fist"])
