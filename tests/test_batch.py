@@ -241,21 +241,27 @@ def test_jobs_start_a_local_cluster_and_a_chunked_run_joins_correctly(work, refe
     assert "127.0.0.1" in m.executor and [c.state for c in m.sessions[0].chunks] == ["done"] * 3
 
 
-def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work, reference, tmp_path):
-    """SIGINT mid-batch: exit 130, batch.json says what is left; the re-run resumes to ``track``'s rows."""
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work, reference, tmp_path, jobs):
+    """SIGINT to the batch's process group mid-run (as a terminal's Ctrl-C): exit 130, batch.json says
+    what is left, and the re-run resumes to ``track``'s rows."""
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "handtrack_cli.cli", "-q", "batch", str(work / "long"), str(work / "fist"), "-o",
-           str(out), "--config", str(work / "small.toml"), "--jobs", "1"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+           str(out), "--config", str(work / "small.toml"), "--jobs", jobs]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     deadline = time.monotonic() + BOUND_S
     while time.monotonic() < deadline and proc.poll() is None and _rows(str(out / "long.h5.part")) < 3:
         time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=BOUND_S)
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     m = load_manifest(out)
-    assert {s.name: s.state for s in m.sessions} == {"long": "pending", "fist": "pending"}
+    states = {s.name: s.state for s in m.sessions}
+    assert states["long"] == "pending" and states["fist"] in ("pending", "done")
     assert (out / "long.h5.part").exists() and not (out / "long.h5").exists()
+    assert (out / "fist.h5").exists() == (states["fist"] == "done")
     assert subprocess.run(cmd, cwd=REPO, capture_output=True, timeout=BOUND_S).returncode == 0
     assert same_rows(read_poses(out / "long.h5"), reference["long"])
     assert same_rows(read_poses(out / "fist.h5"), reference["fist"])
+    assert not list(out.glob("*.part")) and not list(out.glob("*.lock"))

@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import logging
 import queue
+import signal
+import threading
+import time
 import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -30,6 +33,7 @@ from .planning import Task
 CONNECT_TIMEOUT_S = 5.0
 TASK_RETRIES = 1
 POLL_S = 0.5
+STOP_TIMEOUT_S = 10.0  # how long an interrupted batch waits for running tasks to stop at a row
 
 
 class SchedulerError(HandtrackError):
@@ -62,6 +66,10 @@ def _quiet_dask(verbose: bool) -> None:
         logging.getLogger(name).setLevel(level)
 
 
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
 def _first_line(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return f"{e.__class__.__name__}: {text[0]}" if text else e.__class__.__name__
@@ -89,10 +97,17 @@ def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFile
         description = f"Dask scheduler {scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
     else:
         # render processes inside a task need non-daemonic worker processes
-        with dask.config.set({"distributed.worker.daemon": render_workers <= 1}):
-            cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=logging.CRITICAL if not verbose
-                                   else logging.INFO)
+        # The worker processes ignore SIGINT (inherited while they start): Ctrl-C in the terminal reaches
+        # the whole process group, and only this process should stop (cancelling the tasks, then the cluster).
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if _main_thread() else None
+        try:
+            with dask.config.set({"distributed.worker.daemon": render_workers <= 1}):
+                    cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=logging.CRITICAL if not verbose
+                                       else logging.INFO)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
         client = Client(cluster, set_as_default=False)
         description = f"local Dask cluster of {jobs} processes on {cluster.scheduler_address}"
     try:
@@ -114,11 +129,15 @@ class DaskExecutor:
         self._futures = []
 
     def run(self, tasks: list[Task], on_row=None):
+        from distributed import Event
+
         token = uuid.uuid4().hex[:8]
-        finished: queue.Queue = queue.Queue()
-        futures = {}
+        self._stop = Event(f"handtrack-stop-{token}", client=self.client)
+        self._finished = finished = queue.Queue()
+        futures = self._by_key = {}
         for t in tasks:
-            f = self.client.submit(run_task, t, key=f"{t.key}-{token}", pure=False, retries=TASK_RETRIES)
+            f = self.client.submit(run_task, t, stop_event=self._stop.name, key=f"{t.key}-{token}", pure=False,
+                                   retries=TASK_RETRIES)
             futures[f.key] = (f, t)
             f.add_done_callback(lambda f: finished.put(f.key))  # called in the client's event loop thread
         self._futures = [f for f, _ in futures.values()]
@@ -140,8 +159,26 @@ class DaskExecutor:
                     why = f"its worker died too often while running it ({why})"
                 yield task, TaskResult(error=why)
 
-    def cancel(self) -> None:
-        if self._futures:
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S):
+        """Interrupted: running tasks stop at their next row; yields (task, result) of those that report
+        within ``timeout_s``, then cancels everything."""
+        if not self._futures:
+            return
+        try:
+            self._stop.set()
+            deadline = time.monotonic() + timeout_s
+            running = [f for f in self._futures if f.status == "pending"]
+            reported = 0
+            while reported < len(running) and time.monotonic() < deadline:
+                try:
+                    key = self._finished.get(timeout=max(0.01, deadline - time.monotonic()))
+                except queue.Empty:
+                    break
+                f, task = self._by_key[key]
+                reported += 1
+                if f.status == "finished":
+                    yield task, f.result()
+        finally:
             self.client.cancel(self._futures, force=True)
 
 
@@ -154,8 +191,8 @@ class SerialExecutor:
         for t in tasks:
             yield t, run_task(t, on_row=(lambda rows, t=t: on_row(t, rows)) if on_row else None)
 
-    def cancel(self) -> None:
-        pass
+    def stop(self, timeout_s: float = 0.0):
+        return iter(())  # Ctrl-C already stopped the task in this process at a row boundary
 
 
 class DaskProcesses:

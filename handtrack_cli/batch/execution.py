@@ -22,6 +22,7 @@ GPU workers: with ``render.backend = "egl"``, a worker whose environment sets
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import socket
@@ -56,6 +57,7 @@ class TaskResult:
     status_counts: dict[str, int] = field(default_factory=dict)
     worker: str = ""
     error: str = ""  # one line, when the task failed
+    stopped: bool = False  # stopped at a row boundary because the batch was interrupted
 
 
 def config_differences(a: Config | dict, b: Config | dict, ignore=HARDWARE_KEYS) -> list[str]:
@@ -109,17 +111,56 @@ def summarise(poses: Poses) -> tuple[float, dict[str, int]]:
     return total, {STATUS_NAMES.get(int(v), str(int(v))): int(c) for v, c in zip(values, counts)}
 
 
-def run_task(task: Task, on_row=None) -> TaskResult:
-    """Track ``task`` (see the module docstring); ``on_row(rows)`` is told of each written row."""
+def run_task(task: Task, on_row=None, stop_event: str | None = None) -> TaskResult:
+    """Track ``task`` (see the module docstring); ``on_row(rows)`` is told of each written row.
+
+    With ``stop_event`` (the name of a ``distributed.Event``), the task stops
+    at the next row boundary once the event is set (the batch was interrupted):
+    its ``.part`` file is whole up to that row and the result says ``stopped``.
+    """
     t0 = time.perf_counter()
+    should_stop = _event_checker(stop_event) if stop_event else None
     try:
-        return _run(task, on_row, t0)
+        return _run(task, on_row, t0, should_stop)
     except HandtrackError as e:
         return TaskResult(seconds=time.perf_counter() - t0, worker=worker_name(), error=str(e))
 
 
-def _run(task: Task, on_row, t0: float) -> TaskResult:
+def _event_checker(name: str, every_s: float = 0.25):
+    """A function telling whether the Dask event ``name`` is set, asking the scheduler at most every ``every_s``."""
+    from distributed import Event
+
+    event, last, state = Event(name), [0.0], [False]
+
+    def should_stop() -> bool:
+        now = time.monotonic()
+        if not state[0] and now - last[0] >= every_s:
+            last[0] = now
+            try:
+                state[0] = event.is_set()
+            except Exception:  # the scheduler is gone: the batch's client will not read this result anyway
+                state[0] = True
+        return state[0]
+
+    return should_stop
+
+
+def _run(task: Task, on_row, t0: float, should_stop) -> TaskResult:
+    Path(task.output).parent.mkdir(parents=True, exist_ok=True)
+    with open(task.lock, "a") as lock:
+        # one writer per task: a task that an earlier, disconnected client left running elsewhere holds
+        # the lock until it ends (the kernel releases it when its process dies, killed or not)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return _run_locked(task, on_row, t0, should_stop)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
     final, part = Path(task.output), Path(task.partial)
+    if should_stop is not None and should_stop():  # started after the batch was interrupted
+        return TaskResult(count_rows(part) or 0, time.perf_counter() - t0, worker=worker_name(), stopped=True)
     if final.exists():  # finished by an earlier attempt whose report was lost
         done = read_poses(final)
         tracking_s, counts = summarise(done)
@@ -144,7 +185,6 @@ def _run(task: Task, on_row, t0: float) -> TaskResult:
             resume, state, already = True, (last, before), len(done)
         except FormatError:
             part.unlink()  # a file a killed worker left unreadable, or a stale one: nothing of this task's
-    part.parent.mkdir(parents=True, exist_ok=True)
     tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
     writer = None
     try:
@@ -155,21 +195,30 @@ def _run(task: Task, on_row, t0: float) -> TaskResult:
         writer = PosesWriter(part, STAGES, attrs, resume=resume)
         rows = len(writer)
 
+        stopped = False
+
         def counted(frames_):
-            nonlocal rows
+            nonlocal rows, stopped
             for i in frames_:
+                if should_stop is not None and should_stop():
+                    stopped = True
+                    return
                 yield i
                 rows += 1
                 if on_row:
                     on_row(rows)
 
         track_session(session, cfg, frames, writer=writer, resume=state, tracker=tracker,
-                      progress=counted if on_row else None)
+                      progress=counted if (on_row or should_stop) else None)
     finally:
         tracker.close()
         if writer is not None:
             writer.close()
     done = read_poses(part)
+    if stopped:
+        tracking_s, counts = summarise(done)
+        return TaskResult(len(done), time.perf_counter() - t0, tracking_s, already, counts, worker_name(),
+                          stopped=True)
     if len(done) != task.frames or int(done.frame_index[-1]) != task.end - 1:
         raise RuntimeError(f"{part}: {len(done)} rows after tracking, want {task.frames}")
     os.replace(part, final)

@@ -148,6 +148,11 @@ class Task:
         return self.output + ".part"
 
     @property
+    def lock(self) -> str:
+        """A file locked (flock) while a worker runs the task, so only one ever writes ``partial``."""
+        return self.output + ".lock"
+
+    @property
     def frames(self) -> int:
         return self.end - self.tracked_from
 

@@ -78,9 +78,11 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
             m.sessions.append(entry)
         entries.append(entry)
         if (outdir / entry.output_name).exists():  # whole by construction (renamed when finished)
-            if entry.state != DONE:
+            if entry.state != DONE:  # e.g. finished by a worker after an interruption
                 _check_output(outdir / entry.output_name, cfg)
                 _finish_session(outdir, entry)
+                for c in entry.chunks:
+                    c.state, c.error = DONE, ""
             continue
         entry.error = entry.warning = ""
         try:
@@ -96,9 +98,9 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
                 [(c.first, c.end, c.tracked_from) for c in planned]:
             entry.frames, entry.chunks = n, planned
         entry.state = PENDING
-        for c in entry.chunks:
-            if c.state != DONE or not chunk_output(outdir, entry.name, c, len(entry.chunks) > 1).exists():
-                c.state, c.error = PENDING, ""
+        for c in entry.chunks:  # a chunk is done when its file exists (renamed when whole)
+            finished = chunk_output(outdir, entry.name, c, len(entry.chunks) > 1).exists()
+            c.state, c.error = (DONE, c.error) if finished else (PENDING, "")
     return m, entries
 
 
@@ -113,11 +115,14 @@ def _finish_session(outdir: Path, entry: SessionEntry) -> None:
     """All chunks done: join them (chunked), read the summary, mark the session DONE."""
     output = outdir / entry.output_name
     chunked = len(entry.chunks) > 1
+    files = [chunk_output(outdir, entry.name, c, chunked) for c in entry.chunks]
     if chunked:
-        files = [chunk_output(outdir, entry.name, c, True) for c in entry.chunks]
         join_chunks(files, entry.chunks, output)
         for f in files:
             f.unlink(missing_ok=True)
+    for f in files:  # every task of the session has ended: its lock file can go
+        Path(f"{f}.lock").unlink(missing_ok=True)
+    if chunked:
         try:
             files[0].parent.rmdir()
             files[0].parent.parent.rmdir()
@@ -194,6 +199,9 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
                 show()
                 continue
             task, result = item
+            if result.stopped:  # (only after an interruption) the task's .part resumes on a re-run
+                in_flight[task.key] = result.rows
+                continue
             _record(by_name[task.name], task, result)
             in_flight.pop(task.key, None)
             finished_frames += task.frames
@@ -208,7 +216,16 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
             show()
             m.save(outdir)
     except KeyboardInterrupt:
-        executor.cancel()
+        try:
+            for task, result in executor.stop():  # running tasks stop at their next row
+                in_flight[task.key] = result.rows
+                if not result.stopped and not result.error:
+                    entry = by_name[task.name]
+                    _record(entry, task, result)
+                    if all(c.state == DONE for c in entry.chunks):
+                        _finish_session(outdir, entry)
+        except KeyboardInterrupt:
+            pass  # a second Ctrl-C: do not wait for the workers
         for e in entries:
             if e.state == RUNNING:
                 e.state = PENDING
