@@ -153,6 +153,14 @@ class Config:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
+    def differences(self, other: "Config | dict", ignore: tuple[tuple[str, str], ...] = ()) -> list[str]:
+        """``section.key: mine vs other's`` for every value that differs; ``other`` may be a stored
+        configuration's dict (a key it lacks differs); ``ignore``: (section, key) pairs."""
+        mine = self.to_dict()
+        theirs = other.to_dict() if isinstance(other, Config) else other
+        return [f"{s}.{k}: {mine[s][k]!r} vs {theirs.get(s, {}).get(k)!r}" for s in mine for k in mine[s]
+                if (s, k) not in ignore and mine[s][k] != theirs.get(s, {}).get(k)]
+
     def override(self, values: dict[str, Any]) -> "Config":
         """A copy with ``{"section.key": value}`` replaced; ``None`` values are skipped."""
         tree = self.to_dict()

@@ -200,7 +200,7 @@ def _link(f: Path) -> str:
 
 
 def _rows(path: str) -> int:
-    from handtrack_cli.batch import count_rows
+    from handtrack_cli.io import count_rows
 
     return count_rows(path) or 0
 

@@ -10,7 +10,7 @@ current).
 """
 
 from .cluster import DaskExecutor, DaskProcesses, SchedulerError, SerialExecutor, TlsFiles, dask_client
-from .execution import EGL_DEVICE_VARIABLE, TaskResult, config_differences, count_rows, resume_point, run_task
+from .execution import EGL_DEVICE_VARIABLE, TaskResult, config_differences, run_task
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, ChunkEntry, Manifest, SessionEntry, load_manifest
 from .planning import Task, assign_names, expand_sources, plan_chunks
@@ -19,7 +19,7 @@ from .runner import BatchFailed, BatchOutcome, Interrupted, plan_batch, run_batc
 __all__ = [
     "BatchFailed", "BatchOutcome", "ChunkEntry", "DONE", "DaskExecutor", "DaskProcesses", "EGL_DEVICE_VARIABLE", "FAILED",
     "Interrupted", "Manifest", "PENDING", "RUNNING", "SchedulerError", "SerialExecutor", "SessionEntry", "Task",
-    "TaskResult", "TlsFiles", "assign_names", "config_differences", "count_rows", "dask_client",
-    "expand_sources", "join_chunks", "load_manifest", "plan_batch", "plan_chunks", "resume_point", "run_batch",
+    "TaskResult", "TlsFiles", "assign_names", "config_differences", "dask_client",
+    "expand_sources", "join_chunks", "load_manifest", "plan_batch", "plan_chunks", "run_batch",
     "run_task",
 ]

@@ -30,15 +30,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from ..config import Config, from_dict
 from ..errors import FormatError, HandtrackError
-from ..io import STATUS_NAMES, PosesWriter, Poses, read_poses
-from ..session import Session
-from ..skin import SkinModel
-from ..tracker import STAGES, Tracker, track_session
+from ..io import STATUS_NAMES, Poses, PosesWriter, Session, count_rows, read_poses
+from ..observe import SkinModel
+from ..track import STAGES, Tracker, resume_point, track_session
 from .planning import Task
 
 EGL_DEVICE_VARIABLE = "EGL_DEVICE_ID"
@@ -60,12 +58,9 @@ class TaskResult:
     stopped: bool = False  # stopped at a row boundary because the batch was interrupted
 
 
-def config_differences(a: Config | dict, b: Config | dict, ignore=HARDWARE_KEYS) -> list[str]:
-    """``section.key: a vs b`` for every value that differs (``ignore``: (section, key) pairs)."""
-    da = a.to_dict() if isinstance(a, Config) else a
-    db = b.to_dict() if isinstance(b, Config) else b
-    return [f"{s}.{k}: {da[s].get(k)!r} vs {db.get(s, {}).get(k)!r}" for s in da for k in da[s]
-            if (s, k) not in ignore and da[s].get(k) != db.get(s, {}).get(k)]
+def config_differences(cfg: Config, stored: dict) -> list[str]:
+    """What differs between ``cfg`` and a stored configuration, hardware choices left out."""
+    return cfg.differences(stored, ignore=HARDWARE_KEYS)
 
 
 def worker_config(cfg: Config, environ=os.environ) -> Config:
@@ -81,27 +76,6 @@ def worker_config(cfg: Config, environ=os.environ) -> Config:
 
 def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def resume_point(done: Poses) -> tuple[np.ndarray | None, np.ndarray | None, int | None]:
-    """(last pose, the pose before it, last frame index) of rows already written, as ``track --resume``
-    continues them: a pose is carried only from a tracked or re-initialised row."""
-    if not len(done):
-        return None, None, None
-    last = done.poses[-1] if done.status[-1] in (0, 2) else None
-    before = None
-    if len(done) > 1 and done.status[-2] in (0, 2) and done.status[-1] == 0:
-        before = done.poses[-2]
-    return last, before, int(done.frame_index[-1])
-
-
-def count_rows(path: str | Path) -> int | None:
-    """Complete rows of a ``poses.h5`` being written (``frame_index``'s length), None if unreadable."""
-    try:
-        with h5py.File(path, "r", locking=False) as f:
-            return int(f["frame_index"].shape[0])
-    except (OSError, KeyError, ValueError):
-        return None
 
 
 def summarise(poses: Poses) -> tuple[float, dict[str, int]]:

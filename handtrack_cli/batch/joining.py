@@ -19,7 +19,7 @@ from pathlib import Path
 
 from ..errors import FormatError
 from ..io import PoseRow, PosesWriter, read_poses
-from ..tracker import STAGES
+from ..track import STAGES
 from .manifest import ChunkEntry
 
 

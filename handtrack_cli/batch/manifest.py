@@ -17,7 +17,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import FormatError, check_format_header, read_user_file
-from ..session import utc_now
+from ..io import utc_now
 
 MANIFEST_FORMAT = "handtrack-batch"
 MANIFEST_VERSION = 1

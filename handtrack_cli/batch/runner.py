@@ -17,9 +17,8 @@ from pathlib import Path
 
 from ..config import Config
 from ..errors import HandtrackError
-from ..io import read_poses
-from ..session import Session, utc_now
-from .execution import TaskResult, config_differences, count_rows, summarise
+from ..io import Session, count_rows, read_poses, utc_now
+from .execution import TaskResult, config_differences, summarise
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, Manifest, SessionEntry, load_manifest
 from .planning import Task, assign_names, chunk_output, expand_sources, plan_chunks

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+from .batch import batch_markdown, benchmark_batch
 from .markdown import (
     accuracy_markdown,
     plot_accuracy,
@@ -49,6 +50,8 @@ __all__ = [
     "ROBUST_FRAMES",
     "ROBUST_SUITE",
     "SuiteSequence",
+    "batch_markdown",
+    "benchmark_batch",
     "make_robust_sequence",
     "plot_robust",
     "register_method",

@@ -274,6 +274,41 @@ def _robust_accuracy(cfg, frames, budgets, methods, sequence_names, size, worst,
                                    "not kind (`handtrack bench accuracy --suite robust`)", text)
 
 
+@bench_group.command("batch")
+@click.option("--sessions", type=click.IntRange(1, 1000), default=6, show_default=True,
+              help="Synthetic sessions in the batch.")
+@click.option("--frames", type=click.IntRange(2, 10000), default=20, show_default=True, help="Frames per session.")
+@click.option("--size", "size", default="320x240", show_default=True, metavar="WxH", help="Image size.")
+@click.option("--jobs", "jobs", type=click.IntRange(1, 64), multiple=True, default=(1, 2, 4), show_default=True,
+              help="--jobs values to measure (repeatable; 1 = serial, more = a local Dask cluster).")
+@click.option("--dask-workers", type=click.IntRange(0, 64), default=2, show_default=True,
+              help="Also run on a separately started `dask scheduler` with this many `dask worker` processes "
+                   "(0: not).")
+@click.option("--budget", type=click.Choice(sorted(BUDGETS)), default="default", show_default=True)
+@click.option("--repeats", type=click.IntRange(1, 20), default=1, show_default=True,
+              help="Measure every way this many times in turn (forwards, then backwards) and keep the fastest.")
+@workdir_option
+@config_option
+@json_option
+@markdown_option
+def bench_batch(sessions, frames, size, jobs, dask_workers, budget, repeats, workdir, config_path, as_json,
+                markdown):
+    """`handtrack batch` throughput: frames/s over a whole batch per way of running, efficiency against
+    the serial rate, overhead per task; all measured in one run (one render process per task)."""
+    particles, generations = BUDGETS[budget]
+    cfg = build_config(config_path, {"pso.particles": particles, "pso.generations": generations,
+                                     "tracking.workers": 1})
+    w, h = parse_size(size, (64, 48), (1920, 1440))
+    r = benchmarks.benchmark_batch(_workdir(workdir) / "batch", cfg, sessions, frames, (w, h), jobs, dask_workers,
+                                   repeats, progress=lambda what: echo(f"measuring {what}"))
+    if as_json:
+        emit_json(r)
+    text = _machine_line() + benchmarks.batch_markdown(r)
+    echo(text)
+    if markdown:
+        benchmarks.update_markdown(markdown, "batch", "Batch throughput (`handtrack bench batch`)", text)
+
+
 @bench_group.command("all")
 @click.option("--markdown", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Markdown file whose sections are rewritten (docs/benchmarks.md).")

@@ -12,14 +12,13 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from ..config import BUDGETS, Config, from_dict
+from ..config import BUDGETS, from_dict
 from ..errors import ConfigError, HandtrackError
-from ..io import STATUS_REINITIALISED, STATUS_TRACKED
 from ..io.frames import select_frames
 from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
-from ..track.tracker import STAGES, Tracker, track_session
+from ..track.tracker import STAGES, Tracker, resume_point, track_session
 from ._common import build_config, config_option, echo, progress
 
 
@@ -28,11 +27,6 @@ class Interrupted(HandtrackError):
     exit code 130 (128 + SIGINT)."""
 
     exit_code = 130
-
-
-def _config_differences(a: Config, b: Config) -> list[str]:
-    da, db = a.to_dict(), b.to_dict()
-    return [f"{s}.{k}: {da[s][k]!r} vs {db[s][k]!r}" for s in da for k in da[s] if da[s][k] != db[s][k]]
 
 
 @click.command("track")
@@ -84,14 +78,12 @@ def track_command(session, output, start, end, step, particles, generations, bud
     if resume and path.exists():
         done = read_poses(path)
         stored = from_dict(json.loads(done.attrs.get("config", "{}")))
-        diff = _config_differences(stored, cfg)
+        diff = stored.differences(cfg)
         if diff:
             raise HandtrackError(f"cannot resume: written with another configuration ({'; '.join(diff[:3])})", path)
-        if len(done):
-            last_pose = done.poses[-1] if done.status[-1] in (STATUS_TRACKED, STATUS_REINITIALISED) else None
-            if len(done) > 1 and done.status[-2] in (STATUS_TRACKED, STATUS_REINITIALISED) and done.status[-1] == STATUS_TRACKED:
-                before_pose = done.poses[-2]
-            frames = [i for i in frames if i > int(done.frame_index[-1])]
+        last_pose, before_pose, last_frame = resume_point(done)
+        if last_frame is not None:
+            frames = [i for i in frames if i > last_frame]
     attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": str(session)}
 
     tracker = Tracker(cfg, s.size, s.intrinsics, skin_model=skin_model)

@@ -17,6 +17,7 @@ from .poses import (
     PoseRow,
     Poses,
     PosesWriter,
+    count_rows,
     read_poses,
 )
 from .session import (
@@ -64,6 +65,7 @@ __all__ = [
     "check_session",
     "check_skin",
     "check_truth",
+    "count_rows",
     "importers",
     "parse_frame_range",
     "parse_session_json",

@@ -192,6 +192,16 @@ class Poses:
         return json.loads(self.attrs.get("config", "{}"))
 
 
+def count_rows(path: str | Path) -> int | None:
+    """Complete rows of a ``poses.h5`` that may still be being written (``frame_index``'s length);
+    None when the file is missing or cannot be read now. Cheap: reads no data."""
+    try:
+        with h5py.File(path, "r", locking=False) as f:
+            return int(f["frame_index"].shape[0])
+    except (OSError, KeyError, ValueError, TypeError):
+        return None
+
+
 def read_poses(path: str | Path) -> Poses:
     """Read and validate ``poses.h5``."""
     path = Path(path)

@@ -28,6 +28,7 @@ from .tracker import (
     FrameResult,
     Tracker,
     bad_frame_result,
+    resume_point,
     track_session,
 )
 
@@ -51,6 +52,7 @@ __all__ = [
     "disturbed_copies",
     "penalty",
     "predict_pose",
+    "resume_point",
     "seed_swarm",
     "track_lost",
     "track_session",

@@ -35,6 +35,7 @@ from ..io.poses import (
     STATUS_REINITIALISED,
     STATUS_TRACKED,
     PoseRow,
+    Poses,
     PosesWriter,
 )
 from ..io.session import BadFrame, Frame, Session
@@ -337,6 +338,20 @@ def _append_whole(writer: PosesWriter, row: PoseRow) -> None:
         signal.signal(signal.SIGINT, previous)
     if received and callable(previous):
         previous(signal.SIGINT, received[0])
+
+
+def resume_point(done: Poses) -> tuple[np.ndarray | None, np.ndarray | None, int | None]:
+    """Where ``track --resume`` continues rows already written: (the last pose, the one before it,
+    the last frame index), the poses (23,) None where that row was not tracked (a pose is carried only
+    from a tracked or re-initialised row, the one before only into a tracked row)."""
+    if not len(done):
+        return None, None, None
+    carried = (STATUS_TRACKED, STATUS_REINITIALISED)
+    last = done.poses[-1] if done.status[-1] in carried else None
+    before = None
+    if len(done) > 1 and done.status[-2] in carried and done.status[-1] == STATUS_TRACKED:
+        before = done.poses[-2]
+    return last, before, int(done.frame_index[-1])
 
 
 def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | None = None,

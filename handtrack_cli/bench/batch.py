@@ -23,23 +23,21 @@ import shutil
 import time
 from pathlib import Path
 
+from ..batch import DaskExecutor, DaskProcesses, SerialExecutor, dask_client, run_batch
 from ..config import Config
-from .cluster import DaskExecutor, DaskProcesses, SerialExecutor, dask_client
-from .runner import run_batch
+from .suites import make_sequence
 
 MOTIONS = ("wave", "fist", "rotate", "pinch", "count", "random")
 
 
 def make_sessions(root: Path, sessions: int, frames: int, size: tuple[int, int]) -> list[Path]:
     """``sessions`` synthetic sessions under ``root`` (made once, reused)."""
-    from ..benchmarks import make_sequence
-
     return [make_sequence(root, MOTIONS[i % len(MOTIONS)], 10 + i, 1.0, frames, size) for i in range(sessions)]
 
 
 def _warm(client) -> None:
     """Import the tracker in every worker (counted in the cluster's start, not in the first tasks)."""
-    client.run(importlib.import_module, "handtrack_cli.batch.execution")
+    client.run(importlib.import_module, "handtrack_cli.batch")
 
 
 def _measure(label: str, processes: int, paths: list[Path], out: Path, cfg: Config, executor,
