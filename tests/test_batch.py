@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handtrack_cli.batch import DaskProcesses, assign_names, expand_sources, load_manifest, plan_chunks
+from handtrack_cli.batch import DaskProcesses, TlsFiles, assign_names, expand_sources, load_manifest, plan_chunks
 from handtrack_cli.cli import main
 from handtrack_cli.io import read_poses
 
@@ -217,6 +218,28 @@ def test_a_bad_scheduler_address_is_a_one_line_error_within_seconds(work, tmp_pa
     assert r.returncode == 2 and err.startswith("handtrack: error: ") and "\n" not in err, err
     assert address in err and "Traceback" not in err
     assert elapsed < 60, elapsed  # the connection timeout is 5 s; a bound, not a speed assert
+
+
+def test_a_tls_scheduler_is_used_with_the_certificates_given(work, reference, tmp_path, capsys):
+    """A scheduler and worker speaking only TLS: the batch runs with --tls-* flags, and without them is a
+    one-line error."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is needed to make a test certificate")
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out",
+                    str(cert), "-days", "2", "-subj", "/CN=localhost", "-addext",
+                    "subjectAltName=IP:127.0.0.1,DNS:localhost"], check=True, capture_output=True, timeout=60)
+    tls = TlsFiles(str(cert), str(cert), str(key))
+    with DaskProcesses(tmp_path / "cluster", workers=1, tls=tls) as d:
+        assert d.address.startswith("tls://127.0.0.1:")
+        out = tmp_path / "out"
+        assert batch(work / "fist", "-o", out, "--config", work / "small.toml", "--scheduler", d.address,
+                     "--tls-ca-file", cert, "--tls-cert", cert, "--tls-key", key) == 0
+        assert same_rows(read_poses(out / "fist.h5"), reference["fist"])
+        capsys.readouterr()
+        assert batch(work / "fist", "-o", tmp_path / "out2", "--scheduler", d.address) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("handtrack: error: ") and "\n" not in err and "certificates" in err, err
 
 
 # --- local processes ---------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ worker deaths (Dask's default 3) before it is reported as failed.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import queue
 import signal
@@ -52,7 +53,12 @@ class TlsFiles:
         from distributed.security import Security
 
         if not (self.ca_file or self.cert or self.key):
-            return Security()  # distributed.comm.tls.* from Dask's configuration
+            security = Security()  # distributed.comm.tls.* from Dask's configuration
+            if not (security.tls_ca_file and security.tls_client_cert):
+                raise SchedulerError("a tls:// scheduler needs certificates: --tls-ca-file, --tls-cert and "
+                                     "--tls-key, or distributed.comm.tls.{ca-file,client.cert,client.key} in "
+                                     "Dask's configuration")
+            return security
         if not (self.ca_file and self.cert):
             raise SchedulerError("--tls-ca-file and --tls-cert are needed together (--tls-key when the key is "
                                  "not in the certificate file)")
@@ -75,6 +81,14 @@ def _first_line(e: BaseException) -> str:
     return f"{e.__class__.__name__}: {text[0]}" if text else e.__class__.__name__
 
 
+async def _probe(address: str, security, timeout_s: float) -> None:
+    """Connect to ``address`` (Dask's handshake included) and close again; raises what connecting raises."""
+    from distributed.comm import connect
+
+    comm = await connect(address, timeout=timeout_s, **(security.get_connection_args("client") if security else {}))
+    await comm.close()
+
+
 @contextmanager
 def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFiles(), verbose: bool = False,
                 render_workers: int = 1, timeout_s: float = CONNECT_TIMEOUT_S):
@@ -90,6 +104,8 @@ def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFile
             raise SchedulerError(f"scheduler address {scheduler!r} must start with tcp:// or tls://")
         security = tls.security() if scheduler.startswith("tls://") else None
         try:
+            # a bare connection first: a failed Client would print a traceback when collected
+            asyncio.run(_probe(scheduler, security, timeout_s))
             client = Client(scheduler, security=security, timeout=f"{timeout_s}s", set_as_default=False)
         except Exception as e:  # OSError, TimeoutError, TLS errors: all one line
             raise SchedulerError(f"cannot connect to the Dask scheduler at {scheduler} within {timeout_s:g} s "
@@ -203,7 +219,7 @@ class DaskProcesses:
     to ``folder/dask.log``.
     """
 
-    def __init__(self, folder: str | Path, workers: int, timeout_s: float = 120.0):
+    def __init__(self, folder: str | Path, workers: int, timeout_s: float = 120.0, tls: TlsFiles | None = None):
         import os
         import socket
         import subprocess
@@ -216,18 +232,21 @@ class DaskProcesses:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        self.address = f"tcp://127.0.0.1:{port}"
+        self.address = f"{'tls' if tls else 'tcp'}://127.0.0.1:{port}"
+        certs = [x for flag, f in (("--tls-ca-file", tls.ca_file), ("--tls-cert", tls.cert), ("--tls-key", tls.key))
+                 if f for x in (flag, str(Path(f).resolve()))] if tls else []
         self._log = open(folder / "dask.log", "w")
         out = dict(stdout=self._log, stderr=self._log, env=env, cwd=folder)
         self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                           "--no-dashboard"], **out)
+                                           "--no-dashboard", *(["--protocol", "tls"] if tls else []), *certs], **out)
         self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--no-nanny",
                                           "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{i}",
-                                          "--death-timeout", "60"], **out) for i in range(workers)]
+                                          "--death-timeout", "60", *certs], **out) for i in range(workers)]
         try:
             from distributed import Client
 
-            with Client(self.address, timeout=f"{timeout_s}s", set_as_default=False) as c:
+            security = tls.security() if tls else None
+            with Client(self.address, timeout=f"{timeout_s}s", set_as_default=False, security=security) as c:
                 c.wait_for_workers(workers, timeout=timeout_s)
         except BaseException:
             self.close()

@@ -144,7 +144,7 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
     Ctrl-C and :class:`BatchFailed` when a session failed, both after the
     manifest is written.
     """
-    outdir = Path(outdir)
+    outdir = Path(outdir).resolve()  # tasks run elsewhere: every path they get is absolute
     outdir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     started = utc_now()

@@ -61,8 +61,11 @@ def batch_command(sessions, outdir, jobs, scheduler, tls_ca_file, tls_cert, tls_
         raise click.UsageError("give either --jobs or --scheduler, not both")
     cfg = build_config(config_path, {"pso.particles": particles, "pso.generations": generations,
                                      "pso.seed": seed, "render.backend": backend, "tracking.workers": workers,
-                                     "skin.model": None if skin_path is None else str(skin_path.resolve()),
+                                     "skin.model": None if skin_path is None else str(skin_path),
                                      "hand.hand_scale": hand_scale, "hand.handedness": "left" if left else None})
+    # workers run elsewhere (another folder, another machine): the files a configuration names are absolute
+    cfg = cfg.override({key: str(Path(value).resolve()) for key, value in
+                        (("skin.model", cfg.skin.model), ("hand.model", cfg.hand.model)) if value})
     jobs = jobs or os.cpu_count() or 1
     verbose = bool(state() and state().verbose)
 
