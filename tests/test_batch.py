@@ -244,6 +244,20 @@ def test_a_tls_scheduler_is_used_with_the_certificates_given(work, reference, tm
 
 # --- local processes ---------------------------------------------------------------------------------
 
+def test_the_local_cluster_listens_on_127_0_0_1_only():
+    """Every socket the --jobs cluster listens on (scheduler, its HTTP server, workers) is on 127.0.0.1."""
+    import psutil
+
+    from handtrack_cli.batch import dask_client
+
+    with dask_client(2) as (client, description):
+        assert "127.0.0.1" in description
+        me = psutil.Process()
+        listening = [c.laddr.ip for p in [me, *me.children(recursive=True)]
+                     for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+        assert len(listening) >= 3 and set(listening) == {"127.0.0.1"}, listening
+
+
 def test_jobs_start_a_local_cluster_and_a_chunked_run_joins_correctly(work, reference, tmp_path):
     """--jobs 2 --chunk 5 --overlap 2 on a 12-frame session: rows are those of ``track`` over each
     chunk's frames with its warm-up rows dropped; the first chunk's are the whole run's."""

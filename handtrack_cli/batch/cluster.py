@@ -119,7 +119,7 @@ def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFile
         try:
             with dask.config.set({"distributed.worker.daemon": render_workers <= 1}):
                     cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=logging.CRITICAL if not verbose
+                                       dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL if not verbose
                                        else logging.INFO)
         finally:
             if previous is not None:
