@@ -157,8 +157,8 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
             if last_frame is not None:
                 frames = [i for i in frames if i > last_frame]
             resume, state, already = True, (last, before), len(done)
-        except FormatError:
-            part.unlink()  # a file a killed worker left unreadable, or a stale one: nothing of this task's
+        except (FormatError, OSError, KeyError, ValueError, RuntimeError):
+            part.unlink()  # a file a killed worker left unreadable: track the task afresh
     tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
     writer = None
     try:
@@ -167,9 +167,7 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                  "batch_task": json.dumps({"name": task.name, "chunk": task.chunk, "tracked_from": task.tracked_from,
                                            "first": task.first, "end": task.end})}
         writer = PosesWriter(part, STAGES, attrs, resume=resume)
-        rows = len(writer)
-
-        stopped = False
+        rows, stopped = len(writer), False
 
         def counted(frames_):
             nonlocal rows, stopped

@@ -150,7 +150,7 @@ class Task:
     @property
     def lock(self) -> str:
         """A file locked (flock) while a worker runs the task, so only one ever writes ``partial``."""
-        return self.output + ".lock"
+        return str(lock_path(self.output))
 
     @property
     def frames(self) -> int:
@@ -162,6 +162,11 @@ class Task:
 
 
 CHUNK_DIR = ".chunks"
+
+
+def lock_path(output: str | Path) -> Path:
+    """The lock file of the task whose finished file is ``output``."""
+    return Path(f"{output}.lock")
 
 
 def chunk_output(outdir: str | Path, name: str, chunk: ChunkEntry, chunked: bool) -> Path:

@@ -21,7 +21,7 @@ from ..io import Session, count_rows, read_poses, utc_now
 from .execution import TaskResult, config_differences, summarise
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, Manifest, SessionEntry, load_manifest
-from .planning import Task, assign_names, chunk_output, expand_sources, plan_chunks
+from .planning import Task, assign_names, chunk_output, expand_sources, lock_path, plan_chunks
 
 
 class Interrupted(HandtrackError):
@@ -120,7 +120,7 @@ def _finish_session(outdir: Path, entry: SessionEntry) -> None:
         for f in files:
             f.unlink(missing_ok=True)
     for f in files:  # every task of the session has ended: its lock file can go
-        Path(f"{f}.lock").unlink(missing_ok=True)
+        lock_path(f).unlink(missing_ok=True)
     if chunked:
         try:
             files[0].parent.rmdir()
@@ -169,9 +169,13 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
     in_flight = {t.key: 0 for t in tasks}
     for t in tasks:
         in_flight[t.key] = count_rows(t.partial) or 0
-    finished_frames = 0
+    finished_frames = 0  # frames of finished tasks (for the bar)
+    tracked = 0  # frames tracked by this run in finished tasks
     bar = progress(total, sum(in_flight.values())) if progress and tasks else None
     start_rows = dict(in_flight)
+
+    def tracked_in_flight() -> int:
+        return sum(max(0, rows - start_rows[k]) for k, rows in in_flight.items())
 
     def show():
         if bar is not None:
@@ -186,7 +190,6 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
         by_name[t.name].state = RUNNING
         by_name[t.name].chunks[t.chunk].state = RUNNING
     path = m.save(outdir)
-    failed_tasks = 0
     try:
         for item in executor.run(tasks, on_row=on_row):
             if item is None:
@@ -204,9 +207,9 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
             _record(by_name[task.name], task, result)
             in_flight.pop(task.key, None)
             finished_frames += task.frames
+            if not result.error:
+                tracked += max(0, result.rows - result.resumed_from)
             entry = by_name[task.name]
-            if result.error:
-                failed_tasks += 1
             if entry.state == RUNNING and all(c.state == DONE for c in entry.chunks):
                 try:
                     _finish_session(outdir, entry)
@@ -222,7 +225,10 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
                     entry = by_name[task.name]
                     _record(entry, task, result)
                     if all(c.state == DONE for c in entry.chunks):
-                        _finish_session(outdir, entry)
+                        try:
+                            _finish_session(outdir, entry)
+                        except HandtrackError as e:
+                            entry.state, entry.error = FAILED, str(e)
         except KeyboardInterrupt:
             pass  # a second Ctrl-C: do not wait for the workers
         for e in entries:
@@ -232,7 +238,7 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
                     if c.state == RUNNING:
                         c.state = PENDING
                         c.rows = in_flight.get(keys.get((e.name, c.index)), c.rows)
-        _record_run(m, started, t0, 0)
+        _record_run(m, started, t0, tracked + tracked_in_flight())
         m.save(outdir)
         done = sum(e.state == DONE for e in entries)
         raise Interrupted(f"interrupted; {done} of {len(entries)} sessions finished, the others resume on a "
@@ -241,15 +247,14 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
-    tracked = sum(t.frames for t in tasks) - sum(start_rows.values())
-    _record_run(m, started, t0, max(0, tracked))
+    _record_run(m, started, t0, tracked)
     m.save(outdir)
     failed = [e for e in entries if e.state == FAILED]
     if failed:
         first = failed[0]
         raise BatchFailed(f"{len(failed)} of {len(entries)} sessions failed ({first.name}: {first.error}); "
                           "the others finished", path)
-    return BatchOutcome(m, path, max(0, tracked), len(tasks), wall)
+    return BatchOutcome(m, path, tracked, len(tasks), wall)
 
 
 def _record(entry: SessionEntry, task: Task, result: TaskResult) -> None:
