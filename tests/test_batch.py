@@ -108,6 +108,37 @@ def test_sources_from_globs_and_a_list_file(tmp_path):
         expand_sources([str(tmp_path / "none*")])
 
 
+def test_a_gpu_worker_takes_its_egl_device_from_its_environment():
+    """EGL_DEVICE_ID in a worker's environment sets render.egl_device for EGL only; a bad value is an error."""
+    from handtrack_cli.batch.execution import worker_config
+    from handtrack_cli.config import Config
+    from handtrack_cli.errors import HandtrackError
+
+    egl = Config().override({"render.backend": "egl"})
+    assert worker_config(egl, {"EGL_DEVICE_ID": "2"}).render.egl_device == 2
+    assert worker_config(egl, {}).render.egl_device == 0
+    assert worker_config(Config(), {"EGL_DEVICE_ID": "2"}).render.egl_device == 0
+    with pytest.raises(HandtrackError, match="EGL_DEVICE_ID"):
+        worker_config(egl, {"EGL_DEVICE_ID": "gpu0"})
+
+
+def test_the_manifest_is_written_whole_and_read_back(tmp_path):
+    """batch.json round-trips through save and load; a corrupt one is a one-line FormatError naming it."""
+    from handtrack_cli.batch import ChunkEntry, Manifest, SessionEntry
+    from handtrack_cli.config import Config
+    from handtrack_cli.errors import FormatError
+
+    m = Manifest(config=Config().to_dict(), chunk_frames=5, overlap=2,
+                 sessions=[SessionEntry("a", "/x/a", 12, "failed", "bad", chunks=[ChunkEntry(0, 0, 5, 0)])])
+    m.save(tmp_path)
+    assert not list(tmp_path.glob(".*tmp"))
+    back = load_manifest(tmp_path)
+    assert back.sessions == m.sessions and back.config == m.config and back.chunk_frames == 5
+    (tmp_path / "batch.json").write_text('{"format": "handtrack-batch", "version": 1}')
+    with pytest.raises(FormatError, match="batch.json"):
+        load_manifest(tmp_path)
+
+
 # --- against a Dask scheduler and workers ------------------------------------------------------------
 
 def test_three_sessions_on_a_dask_cluster_give_the_rows_of_serial_track(work, reference, cluster, capsys):
