@@ -21,12 +21,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CHECK_FORMATS, REPO, check_format
 
 from handtrack_cli.batch import DaskProcesses, TlsFiles, assign_names, expand_sources, load_manifest, plan_chunks
 from handtrack_cli.cli import main
 from handtrack_cli.io import read_poses
-
-from conftest import CHECK_FORMATS, REPO, check_format
 
 pytestmark = pytest.mark.xdist_group("batch")
 
