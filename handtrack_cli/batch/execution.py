@@ -70,7 +70,7 @@ def worker_config(cfg: Config, environ=os.environ) -> Config:
         try:
             return cfg.override({"render.egl_device": int(device)})
         except ValueError:
-            raise HandtrackError(f"{EGL_DEVICE_VARIABLE}={device!r} on worker {worker_name()} is not an integer")
+            raise HandtrackError(f"{EGL_DEVICE_VARIABLE}={device!r} on worker {worker_name()} is not an integer") from None
     return cfg
 
 
