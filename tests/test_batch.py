@@ -280,10 +280,12 @@ def test_the_local_cluster_listens_on_127_0_0_1_only():
 
     from handtrack_cli.batch import dask_client
 
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}
     with dask_client(2) as (client, description):
         assert "127.0.0.1" in description
-        me = psutil.Process()
-        listening = [c.laddr.ip for p in [me, *me.children(recursive=True)]
+        started = [p for p in me.children(recursive=True) if p.pid not in before]
+        listening = [c.laddr.ip for p in [me, *started]
                      for c in p.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
         assert len(listening) >= 3 and set(listening) == {"127.0.0.1"}, listening
 

@@ -238,9 +238,11 @@ class DaskProcesses:
         self._log = open(folder / "dask.log", "w")
         out = dict(stdout=self._log, stderr=self._log, env=env, cwd=folder)
         self.scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                           "--no-dashboard", *(["--protocol", "tls"] if tls else []), *certs], **out)
+                                           "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                                           *(["--protocol", "tls"] if tls else []), *certs], **out)
         self.workers = [subprocess.Popen([dask, "worker", self.address, "--nthreads", "1", "--no-nanny",
-                                          "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{i}",
+                                          "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--host", "127.0.0.1",
+                                          "--name", f"w{i}",
                                           "--death-timeout", "60", *certs], **out) for i in range(workers)]
         try:
             from distributed import Client
