@@ -19,7 +19,7 @@ PYTEST_ARGS ?=
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 export PIP_NO_INPUT := 1
 
-.PHONY: setup system venv test lint demo bench bench-accuracy bench-robust example clean
+.PHONY: setup system venv test lint demo bench bench-accuracy bench-robust bench-batch example clean
 
 setup: system $(STAMP)
 
@@ -90,6 +90,10 @@ bench-accuracy: setup
 bench-robust: setup
 	$(HT) bench accuracy --suite robust --markdown docs/benchmarks.md --plot docs/robust_accuracy.png \
 		--worst 2 out/robust_worst
+
+# handtrack batch's throughput: 6 sessions serially, with 2 and 4 local processes, on a dask scheduler with 2 workers.
+bench-batch: setup
+	$(HT) bench batch --repeats 2 --markdown docs/benchmarks.md
 
 # Regenerates the bundled example session (repo code only; never hand-edited).
 example: setup
