@@ -37,6 +37,13 @@ class RenderError(HandtrackError):
     or a render region or size that makes no sense."""
 
 
+class Interrupted(HandtrackError):
+    """Ctrl-C: what was written so far is kept (and a re-run or ``--resume`` continues it); one line
+    naming the file, exit code 130 (128 + SIGINT)."""
+
+    exit_code = 130
+
+
 class DeviceError(HandtrackError):
     """A missing camera driver or device."""
 

@@ -14,11 +14,11 @@ from .execution import EGL_DEVICE_VARIABLE, TaskResult, config_differences, run_
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, ChunkEntry, Manifest, SessionEntry, load_manifest
 from .planning import Task, assign_names, expand_sources, plan_chunks
-from .runner import BatchFailed, BatchOutcome, Interrupted, plan_batch, run_batch
+from .runner import BatchFailed, BatchOutcome, plan_batch, run_batch
 
 __all__ = [
     "BatchFailed", "BatchOutcome", "ChunkEntry", "DONE", "DaskExecutor", "DaskProcesses", "EGL_DEVICE_VARIABLE", "FAILED",
-    "Interrupted", "Manifest", "PENDING", "RUNNING", "SchedulerError", "SerialExecutor", "SessionEntry", "Task",
+    "Manifest", "PENDING", "RUNNING", "SchedulerError", "SerialExecutor", "SessionEntry", "Task",
     "TaskResult", "TlsFiles", "assign_names", "config_differences", "dask_client",
     "expand_sources", "join_chunks", "load_manifest", "plan_batch", "plan_chunks", "run_batch",
     "run_task",

@@ -81,6 +81,14 @@ def _first_line(e: BaseException) -> str:
     return f"{e.__class__.__name__}: {text[0]}" if text else e.__class__.__name__
 
 
+def _loop_running() -> bool:
+    try:
+        asyncio.get_running_loop()
+        return True
+    except RuntimeError:
+        return False
+
+
 async def _probe(address: str, security, timeout_s: float) -> None:
     """Connect to ``address`` (Dask's handshake included) and close again; raises what connecting raises."""
     from distributed.comm import connect
@@ -105,7 +113,8 @@ def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFile
         security = tls.security() if scheduler.startswith("tls://") else None
         try:
             # a bare connection first: a failed Client would print a traceback when collected
-            asyncio.run(_probe(scheduler, security, timeout_s))
+            if not _loop_running():
+                asyncio.run(_probe(scheduler, security, timeout_s))
             client = Client(scheduler, security=security, timeout=f"{timeout_s}s", set_as_default=False)
         except Exception as e:  # OSError, TimeoutError, TLS errors: all one line
             raise SchedulerError(f"cannot connect to the Dask scheduler at {scheduler} within {timeout_s:g} s "

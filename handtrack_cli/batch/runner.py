@@ -16,18 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import Config
-from ..errors import HandtrackError
+from ..errors import HandtrackError, Interrupted
 from ..io import Session, count_rows, read_poses, utc_now
 from .execution import TaskResult, config_differences, summarise
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, Manifest, SessionEntry, load_manifest
 from .planning import Task, assign_names, chunk_output, expand_sources, lock_path, plan_chunks
-
-
-class Interrupted(HandtrackError):
-    """Ctrl-C during a batch: finished sessions stay, partial ones resume on a re-run; exit 130."""
-
-    exit_code = 130
 
 
 class BatchFailed(HandtrackError):

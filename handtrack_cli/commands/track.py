@@ -13,20 +13,13 @@ import click
 from tqdm import tqdm
 
 from ..config import BUDGETS, from_dict
-from ..errors import ConfigError, HandtrackError
+from ..errors import ConfigError, HandtrackError, Interrupted
 from ..io.frames import select_frames
 from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
 from ..track.tracker import STAGES, Tracker, resume_point, track_session
 from ._common import build_config, config_option, echo, progress
-
-
-class Interrupted(HandtrackError):
-    """Ctrl-C while tracking: the rows written so far are kept; one line naming the file and
-    exit code 130 (128 + SIGINT)."""
-
-    exit_code = 130
 
 
 @click.command("track")
