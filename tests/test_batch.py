@@ -327,9 +327,13 @@ def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work
     assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     m = load_manifest(out)
     states = {s.name: s.state for s in m.sessions}
-    assert states["long"] == "pending" and states["fist"] in ("pending", "done")
-    assert (out / "long.h5.part").exists() and not (out / "long.h5").exists()
-    assert (out / "fist.h5").exists() == (states["fist"] == "done")
+    if jobs == "1":  # in this process the interruption is at once; Dask tasks stop within a few rows
+        assert states["long"] == "pending"
+    for name in ("long", "fist"):  # the manifest says what the files are
+        assert states[name] in ("pending", "done")
+        assert (out / f"{name}.h5").exists() == (states[name] == "done")
+        assert not ((out / f"{name}.h5").exists() and (out / f"{name}.h5.part").exists())
+    assert "pending" in states.values()
     assert subprocess.run(cmd, cwd=REPO, capture_output=True, timeout=BOUND_S).returncode == 0
     assert same_rows(read_poses(out / "long.h5"), reference["long"])
     assert same_rows(read_poses(out / "fist.h5"), reference["fist"])

@@ -100,7 +100,7 @@ def run_task(task: Task, on_row=None, stop_event: str | None = None) -> TaskResu
         return TaskResult(seconds=time.perf_counter() - t0, worker=worker_name(), error=str(e))
 
 
-def _event_checker(name: str, every_s: float = 0.25):
+def _event_checker(name: str, every_s: float = 0.1):
     """A function telling whether the Dask event ``name`` is set, asking the scheduler at most every ``every_s``."""
     from distributed import Event
 
