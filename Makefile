@@ -19,9 +19,15 @@ PYTEST_ARGS ?=
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 export PIP_NO_INPUT := 1
 
-.PHONY: setup system venv test lint demo bench bench-accuracy bench-robust bench-batch example clean
+.PHONY: setup system venv models test lint demo bench bench-accuracy bench-robust bench-batch example clean
 
-setup: system $(STAMP)
+setup: system $(STAMP) models
+
+# The hand landmark network's model files (MediaPipe's, Apache 2.0), out of the pinned mediapipe wheel
+# with `pip download --no-deps`, checksums checked; a no-op when they are already there. Where:
+# $$HANDTRACK_MODEL_DIR, else ~/.cache/handtrack/models (`handtrack landmarks fetch --help`).
+models: $(STAMP)
+	@$(HT) -q landmarks fetch
 
 venv: $(STAMP)
 

@@ -54,13 +54,22 @@ class HandConfig:
     """Hand model (thesis 3.3)."""
 
     model: str = _doc("hand dimensions file (TOML); empty = the packaged adult right hand", default="")
-    hand_scale: float = _doc("global scale of every dimension", default=1.0)
-    handedness: str = _doc("'right' or 'left' (mirrored)", default="right")
+    hand_scale: float = _doc("global scale of every dimension (the start value when estimate_scale)", default=1.0)
+    estimate_scale: bool = _doc("estimate hand_scale from the lifted landmarks over the first frames "
+                                "(landmarks.scale_frames; recorded in poses.h5's hand_model); needs "
+                                "landmarks.enabled, else hand_scale is used as given", default=True)
+    handedness: str = _doc("'right', 'left' (mirrored) or 'auto': the tracker takes the landmark network's "
+                           "handedness (right without landmarks and everywhere else)", default="auto")
     thumb_scale: float = _doc("length scale of the thumb's segments", default=1.0)
     index_scale: float = _doc("length scale of the index finger's segments", default=1.0)
     middle_scale: float = _doc("length scale of the middle finger's segments", default=1.0)
     ring_scale: float = _doc("length scale of the ring finger's segments", default=1.0)
     little_scale: float = _doc("length scale of the little finger's segments", default=1.0)
+
+    @property
+    def side(self) -> str:
+        """The model's handedness: 'auto' is 'right' until the tracker learns otherwise."""
+        return "right" if self.handedness == "auto" else self.handedness
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,12 @@ class ObjectiveConfig:
     tau_m3_mm: float = _doc("tau_M3 of appendix B, mm: listed with the energy parameters but used by no equation "
                             "of the thesis; recorded, not used", default=50.0)
     epsilon1: float = _doc("epsilon_1 guarding the division in F1", default=0.001)
+    lambda4: float = _doc("weight of E_lm, the capped mean distance of the projected keypoints to the "
+                          "landmarks in units of the hand's size (beyond the thesis; 0 = the thesis's F; "
+                          "used only with landmarks.enabled)", default=3.0)
+    landmark_cap: float = _doc("the largest normalised distance one landmark adds to E_lm", default=0.3)
+    landmark_tolerance: float = _doc("normalised landmark distances below this cost nothing in E_lm (the "
+                                     "network's landmarks sit a few pixels off the model's joints)", default=0.06)
 
 
 @dataclass(frozen=True)
@@ -135,6 +150,39 @@ class TrackingConfig:
 
 
 @dataclass(frozen=True)
+class LandmarksConfig:
+    """Learned hand landmarks (MediaPipe's model on LiteRT; beyond the thesis): start, recovery, E_lm, hand side and size."""
+
+    enabled: bool = _doc("run the landmark network; false = the thesis's tracker as before (bit for bit)",
+                         default=True)
+    model_dir: str = _doc("directory of hand_landmark_full.tflite; empty = $HANDTRACK_MODEL_DIR, else "
+                          "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")
+    threads: int = _doc("CPU threads of the LiteRT interpreter", default=1)
+    min_presence: float = _doc("landmarks count as found when the network's presence score is at least this",
+                               default=0.5)
+    crop_scale: float = _doc("side of the square crop fed to the network, times the hand's extent", default=1.8)
+    lift_window_m: float = _doc("radius around each landmark searched for the nearest hand surface, metres",
+                                default=0.012)
+    ik_iterations: int = _doc("Levenberg-Marquardt steps of the inverse kinematics", default=25)
+    init_variants: int = _doc("poses fitted to the landmarks from different starts seeded into the "
+                              "(re-)initialisation swarm", default=3)
+    init_generations: int = _doc("generations of the (re-)initialisation search started from the landmark "
+                                 "fit (init.particles particles)", default=15)
+    init_spread: float = _doc("disturbance scale maximum around the landmark fit on (re-)initialisation",
+                              default=0.5)
+    scale_frames: int = _doc("frames whose landmark fits are combined (median) into the hand's scale",
+                             default=5)
+    loss_distance: float = _doc("lost when the median distance of the model's projected keypoints to "
+                                "confident landmarks exceeds this fraction of the hand's size", default=0.15)
+    loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
+                                  "(and by 0.12 at least); 0 = off", default=2.5)
+    blob_rolls_deg: float = _doc("without landmarks, the blob's start poses are also rolled by +- this about "
+                                 "the hand's axis (and turned palm away), degrees", default=35.0)
+    blob_generations: int = _doc("without landmarks, generations of the short search per start orientation",
+                                 default=5)
+
+
+@dataclass(frozen=True)
 class Config:
     """Every parameter of handtrack; defaults are the thesis's appendix B."""
 
@@ -146,6 +194,7 @@ class Config:
     pso: PSOConfig = field(default_factory=PSOConfig)
     init: InitConfig = field(default_factory=InitConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    landmarks: LandmarksConfig = field(default_factory=LandmarksConfig)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return dataclasses.asdict(self)
@@ -215,7 +264,7 @@ def _validate(cfg: Config) -> Config:
          "must satisfy 0 <= depth_min_m < depth_max_m"),
         (cfg.segment.hand_radius_m > 0, "segment.hand_radius_m", "must be > 0"),
         (cfg.hand.hand_scale > 0, "hand.hand_scale", "must be > 0"),
-        (cfg.hand.handedness in ("right", "left"), "hand.handedness", "must be 'right' or 'left'"),
+        (cfg.hand.handedness in ("right", "left", "auto"), "hand.handedness", "must be 'right', 'left' or 'auto'"),
         (min(cfg.hand.thumb_scale, cfg.hand.index_scale, cfg.hand.middle_scale, cfg.hand.ring_scale,
              cfg.hand.little_scale) > 0, "hand.*_scale", "finger scales must be > 0"),
         (cfg.render.backend in ("osmesa", "egl"), "render.backend", "must be 'osmesa' or 'egl'"),
@@ -235,6 +284,18 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
         (cfg.tracking.forearm_cut_m >= 0, "tracking.forearm_cut_m", "must be >= 0"),
+        (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",
+         "lambda4 must be >= 0 and landmark_cap > 0"),
+        (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),
+        (0 <= cfg.landmarks.min_presence <= 1, "landmarks.min_presence", "must be in [0, 1]"),
+        (cfg.landmarks.crop_scale >= 1, "landmarks.crop_scale", "must be >= 1"),
+        (cfg.landmarks.lift_window_m > 0, "landmarks.lift_window_m", "must be > 0"),
+        (cfg.landmarks.ik_iterations >= 1 and cfg.landmarks.init_variants >= 1
+         and cfg.landmarks.init_generations >= 1 and cfg.landmarks.blob_generations >= 1,
+         "landmarks.ik_iterations", "iterations, variants and generations must be >= 1"),
+        (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),
+        (cfg.landmarks.loss_distance > 0 and cfg.landmarks.loss_score_jump >= 0, "landmarks.loss_distance",
+         "loss_distance must be > 0 and loss_score_jump >= 0"),
     ]
     for ok, key, why in checks:
         if not ok:

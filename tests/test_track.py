@@ -168,7 +168,7 @@ def test_resume_of_a_file_cut_to_its_first_rows(session, full, tmp_path, k):
     """The first k rows of a full run, written by PosesWriter into a new file, then --resume."""
     done = read_poses(full)
     cut = tmp_path / f"first{k}.h5"
-    attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "session")}
+    attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
     with PosesWriter(cut, STAGES, attrs) as w:
         for i in range(k):
             w.append(PoseRow(int(done.frame_index[i]), done.poses[i], done.keypoints[i], float(done.score[i]),

@@ -278,6 +278,25 @@ def run_skin_model(poses: Poses, cfg: Config, path: Path):
     return SkinModel.load(cfg.skin.model or None)
 
 
+def run_hand_model(poses: Poses, cfg: Config):
+    """The hand model a run tracked with: ``cfg.hand`` with the handedness and scale of its ``hand_model``
+    attribute (which the tracker updates when it learns them from the data)."""
+    import dataclasses
+
+    from ..model.hand import HandModel
+
+    hand = cfg.hand
+    try:
+        stored = json.loads(poses.attrs.get("hand_model", "") or "{}")
+    except ValueError:
+        stored = {}
+    if isinstance(stored, dict) and stored.get("handedness") in ("right", "left"):
+        hand = dataclasses.replace(hand, handedness=stored["handedness"])
+    if isinstance(stored, dict) and isinstance(stored.get("hand_scale"), (int, float)) and stored["hand_scale"] > 0:
+        hand = dataclasses.replace(hand, hand_scale=float(stored["hand_scale"]))
+    return HandModel.from_config(hand)
+
+
 class OverlayComposer:
     """Draws the overlay video frames of one session and one tracking run.
 
@@ -474,7 +493,6 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
     ``png_dir/NNNNNN.png`` (lossless). ``backend`` overrides the run's
     ``render.backend`` ('osmesa' or 'egl').
     """
-    from ..model.hand import HandModel
 
     n = len(session)
     end = n if end is None else end
@@ -490,7 +508,7 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
         raise HandtrackError(f"no row in frames {start}..{end} (end exclusive; --all-frames draws them without "
                              "a model)", poses_path)
     swarm = swarm_of(poses, poses_path) if options.swarm else None
-    model = HandModel.from_config(cfg.hand)
+    model = run_hand_model(poses, cfg)
     composer = OverlayComposer(model, cfg, session.intrinsics, session.size, run_skin_model(poses, cfg, poses_path),
                                options, swarm_particles=0 if swarm is None else swarm[0].shape[1])
     if png_dir is not None:

@@ -36,7 +36,7 @@ from ..config import Config, from_dict
 from ..errors import FormatError, HandtrackError
 from ..io import STATUS_NAMES, Poses, PosesWriter, Session, count_rows, read_poses
 from ..observe import SkinModel
-from ..track import STAGES, Tracker, resume_point, track_session
+from ..track import STAGES, Tracker, resume_extras, resume_point, track_session
 from .planning import Task
 
 EGL_DEVICE_VARIABLE = "EGL_DEVICE_ID"
@@ -146,7 +146,7 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                              task.session)
     frames = list(range(task.tracked_from, task.end))
     skin_model = SkinModel.from_config(cfg.skin)
-    resume, state, already = False, (None, None), 0
+    resume, state, already, learned = False, (None, None), 0, None
     if part.exists():
         try:
             done = read_poses(part)
@@ -154,16 +154,24 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
             if config_differences(cfg, stored) or done.attrs.get("session") != task.session:
                 raise FormatError("written for another configuration or session")
             last, before, last_frame = resume_point(done)
+            learned = None
             if last_frame is not None:
                 frames = [i for i in frames if i > last_frame]
-            resume, state, already = True, (last, before), len(done)
+                recent, estimate = resume_extras(done)
+                learned = (estimate, last_frame)
+                last_state = (last, before, recent)
+            else:
+                last_state = (last, before)
+            resume, state, already = True, last_state, len(done)
         except (FormatError, OSError, KeyError, ValueError, RuntimeError):
             part.unlink()  # a file a killed worker left unreadable: track the task afresh
     tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
+    if learned:  # the hand the interrupted task had learned from the landmarks by its last row (issue 16)
+        tracker.restore_hand(*learned)
     writer = None
     try:
         attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": task.session,
-                 "hand_model": json.dumps(tracker.model.to_dict()),
+                 **tracker.hand_attributes(),
                  "batch_task": json.dumps({"name": task.name, "chunk": task.chunk, "tracked_from": task.tracked_from,
                                            "first": task.first, "end": task.end})}
         writer = PosesWriter(part, STAGES, attrs, resume=resume)

@@ -309,6 +309,29 @@ def bench_batch(sessions, frames, size, jobs, dask_workers, budget, repeats, wor
         benchmarks.update_markdown(markdown, "batch", "Batch throughput (`handtrack bench batch`)", text)
 
 
+@bench_group.command("landmarks")
+@click.argument("sessions", nargs=-1, required=True, type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--frames", type=click.IntRange(2, 100000), help="Frames per session (default: all).")
+@config_option
+@json_option
+@markdown_option
+def bench_landmarks(sessions, frames, config_path, as_json, markdown):
+    """The tracker with and without learned landmarks and the landmark-only baseline on SESSIONS (with
+    ground truth), side by side in one run, with frames/s and where the time goes."""
+    from ..bench.landmarks import compare_landmarks, landmarks_markdown
+    from ..bench.markdown import update_markdown
+
+    cfg = build_config(config_path)
+    r = compare_landmarks(sessions, cfg, frames,
+                          progress=lambda it: progress(it, total=3 * len(sessions), desc="runs", unit="run"))
+    if as_json:
+        emit_json(r)
+    text = landmarks_markdown(r)
+    echo(text)
+    if markdown:
+        update_markdown(markdown, "landmarks", "Learned landmarks in the loop (`handtrack bench landmarks`)", text)
+
+
 @bench_group.command("all")
 @click.option("--markdown", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Markdown file whose sections are rewritten (docs/benchmarks.md).")

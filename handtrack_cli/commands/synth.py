@@ -52,7 +52,7 @@ def synth_command(out, motion, frames, seed, hand_scale, left, noise, fps, size,
     cfg = build_config(config_path, {"hand.hand_scale": hand_scale,
                                      "hand.handedness": "left" if left else None,
                                      "render.backend": backend})
-    handedness = cfg.hand.handedness if (scene == "default" or left) else None
+    handedness = cfg.hand.side if (scene == "default" or left) else None
     result = synthesize(out, motion, frames, seed, hand_scale=cfg.hand.hand_scale, handedness=handedness,
                         noise=noise, fps=fps, size=size, distance_m=distance_m, hand_config=cfg.hand,
                         backend=cfg.render.backend, overwrite=overwrite, hand_shape=hand_shape, scene=scene,

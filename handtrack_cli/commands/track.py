@@ -18,7 +18,7 @@ from ..io.frames import select_frames
 from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
-from ..track.tracker import STAGES, Tracker, resume_point, track_session
+from ..track.tracker import STAGES, Tracker, resume_extras, resume_point, track_session
 from ._common import build_config, config_option, echo, progress
 
 
@@ -39,22 +39,43 @@ from ._common import build_config, config_option, echo, progress
 @click.option("--seed", type=int, help="Random seed (pso.seed); runs with the same seed and --workers are reproducible bit for bit.")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), help="OpenGL backend (render.backend).")
 @click.option("--workers", type=int, help="Render processes (tracking.workers; 2 uses both cores).")
-@click.option("--hand-scale", type=float, help="Scale of the hand model to the user's hand (hand.hand_scale).")
-@click.option("--left", is_flag=True, default=None, help="Track a left hand (hand.handedness = left).")
+@click.option("--hand-scale", "hand_scale", metavar="auto|SCALE",
+              help="Scale of the hand model to the user's hand: a number (hand.hand_scale), or auto (the default: "
+                   "estimated from the landmarks over the first frames, recorded in poses.h5).")
+@click.option("--hand", "hand", type=click.Choice(["auto", "right", "left"]),
+              help="Which hand: auto (the default: the landmark network's handedness), right or left.")
+@click.option("--left", is_flag=True, default=None, help="Track a left hand (same as --hand left).")
+@click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
+              help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
+                   "thesis's tracker as before this feature, bit for bit.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted OUTPUT from its last row.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUTPUT (without it, an existing file is kept).")
 @click.option("--save-swarm", is_flag=True, help="Also store each frame's last generation (for render-overlay --swarm).")
 def track_command(session, output, start, end, step, particles, generations, budget, config_path, skin_path,
-                  seed, backend, workers, hand_scale, left, resume, overwrite, save_swarm):
+                  seed, backend, workers, hand_scale, hand, left, landmarks, resume, overwrite, save_swarm):
     """Track the hand through SESSION and write poses.h5 (formats.md 2), one flushed row per frame."""
     if budget and (particles or generations):
         raise ConfigError("give either --budget or --particles/--generations, not both")
     if budget:
         particles, generations = BUDGETS[budget]
+    if left and hand not in (None, "left"):
+        raise ConfigError(f"--left contradicts --hand {hand}")
+    hand = "left" if left else hand
+    scale_value = estimate = None
+    if hand_scale is not None:
+        if hand_scale.strip().lower() == "auto":
+            estimate = True
+        else:
+            try:
+                scale_value, estimate = float(hand_scale), False
+            except ValueError:
+                raise ConfigError(f"--hand-scale must be 'auto' or a number, got {hand_scale!r}") from None
     cfg = build_config(config_path, {"pso.particles": particles, "pso.generations": generations,
                                      "pso.seed": seed, "render.backend": backend, "tracking.workers": workers,
                                      "skin.model": None if skin_path is None else str(skin_path),
-                                     "hand.hand_scale": hand_scale, "hand.handedness": "left" if left else None})
+                                     "hand.hand_scale": scale_value, "hand.estimate_scale": estimate,
+                                     "hand.handedness": hand,
+                                     "landmarks.enabled": None if landmarks is None else landmarks == "on"})
     s = Session(session)
     frames = select_frames(len(s), start, end, step)
     skin_model = SkinModel.from_config(cfg.skin)
@@ -68,6 +89,8 @@ def track_command(session, output, start, end, step, particles, generations, bud
     if path.exists() and not (resume or overwrite or to_stdout):
         raise HandtrackError("already exists; --resume continues it, --overwrite replaces it", path)
     last_pose = before_pose = None
+    learned = None
+    recent: list[float] = []
     if resume and path.exists():
         done = read_poses(path)
         stored = from_dict(json.loads(done.attrs.get("config", "{}")))
@@ -77,16 +100,20 @@ def track_command(session, output, start, end, step, particles, generations, bud
         last_pose, before_pose, last_frame = resume_point(done)
         if last_frame is not None:
             frames = [i for i in frames if i > last_frame]
+            recent, estimate = resume_extras(done)
+            learned = (estimate, last_frame)
     attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": str(session)}
 
     tracker = Tracker(cfg, s.size, s.intrinsics, skin_model=skin_model)
-    attrs["hand_model"] = json.dumps(tracker.model.to_dict())
+    if learned:  # the hand an interrupted run had learned from the data by its last row
+        tracker.restore_hand(*learned)
+    attrs.update(tracker.hand_attributes())
     t0 = time.perf_counter()
     writer = None
     try:
         writer = PosesWriter(path, STAGES, attrs, resume=resume,
                              swarm_particles=cfg.pso.particles if save_swarm else None)
-        track_session(s, cfg, frames, writer=writer, resume=(last_pose, before_pose), save_swarm=save_swarm,
+        track_session(s, cfg, frames, writer=writer, resume=(last_pose, before_pose, recent), save_swarm=save_swarm,
                       progress=lambda it: progress(it, total=len(frames), desc="tracking"), tracker=tracker,
                       on_bad_frame=lambda bad: tqdm.write(f"bad frame {bad.index}: {bad}", file=sys.stderr))
     except KeyboardInterrupt:

@@ -158,6 +158,12 @@ class PosesWriter:
         self.last_frame = row.frame_index
         self.done.add(row.frame_index)
 
+    def set_attributes(self, attrs: dict[str, str]) -> None:
+        """Replace file attributes (e.g. ``hand_model`` once the tracker has learned the hand) and flush."""
+        for key, value in attrs.items():
+            self.file.attrs[key] = value
+        self.file.flush()
+
     def close(self) -> None:
         if getattr(self, "file", None) is not None and self.file.id.valid:
             self.file.close()

@@ -222,7 +222,7 @@ class HandModel:
     def from_config(cls, hand_cfg) -> "HandModel":
         """The hand of a :class:`~handtrack_cli.config.HandConfig` section."""
         return cls.load(hand_cfg.model or None, hand_cfg.hand_scale,
-                        {f: getattr(hand_cfg, f"{f}_scale") for f in FINGERS}, hand_cfg.handedness)
+                        {f: getattr(hand_cfg, f"{f}_scale") for f in FINGERS}, hand_cfg.side)
 
     def _build(self, d: dict, source: str) -> None:
         s = self.hand_scale * 1e-3  # mm -> m, times the global scale

@@ -28,6 +28,7 @@ from .tracker import (
     FrameResult,
     Tracker,
     bad_frame_result,
+    resume_extras,
     resume_point,
     track_session,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "disturbed_copies",
     "penalty",
     "predict_pose",
+    "resume_extras",
     "resume_point",
     "seed_swarm",
     "track_lost",

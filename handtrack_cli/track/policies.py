@@ -4,7 +4,9 @@
 * :func:`seed_swarm` -- a frame's initial swarm S_0 (thesis 3.5.2, appendix B amplitudes);
 * :func:`track_lost` -- loss detection from the score and the model-to-blob distance;
 * :func:`blob_poses` -- (re-)initialisation poses placed at the observed blob, along its axis;
-* :func:`cut_forearm` -- the observation without the skin beyond the wrist.
+* :func:`cut_forearm` -- the observation without the skin beyond the wrist;
+* :func:`far_from_landmarks`, :func:`score_jumped` -- loss detection with learned landmarks (issue 16);
+* :func:`orientation_poses` -- start poses at the blob in many orientations (no landmarks).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from ..camera import Intrinsics
 from ..config import TrackingConfig
 from ..observe import Observation
 from ..pose import POS, QUAT, project_to_pose_space
+from ..rotations import quat_from_axis_angle, quat_multiply, quaternion_to_matrix
 from .pso import disturbed_copies
 
 #: Joints sit about this far behind the skin that the blob's points lie on, metres.
@@ -134,4 +137,45 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
         return obs
     return dataclasses.replace(obs, mask=mask, depth_mm=np.where(keep, obs.depth_mm, np.float32(0.0)))
 
+
+def far_from_landmarks(keypoints_m: np.ndarray, intrinsics: Intrinsics, landmarks_uv: np.ndarray,
+                       weights: np.ndarray, hand_size_px: float, threshold: float) -> bool:
+    """Whether the model's keypoints (21, 3) m project far from confident landmarks (21, 2) pixels:
+    the median distance over landmarks with ``weights`` > 0, in units of the hand's size in pixels,
+    above ``threshold``. False when no landmark has weight."""
+    use = np.asarray(weights) > 0
+    if not use.any():
+        return False
+    uv = intrinsics.project(np.asarray(keypoints_m, dtype=np.float64))
+    d = np.linalg.norm(uv - landmarks_uv, axis=1)[use] / max(float(hand_size_px), 1.0)
+    return float(np.median(d)) > threshold
+
+
+def score_jumped(score: float, recent_scores, ratio: float, margin: float = 0.12) -> bool:
+    """Whether a frame's score F jumped against the last tracked frames': above ``ratio`` times their
+    median and at least ``margin`` above it (needs three of them; ``ratio`` 0 = never)."""
+    recent = list(recent_scores)
+    if ratio <= 0 or len(recent) < 3:
+        return False
+    typical = float(np.median(recent))
+    return score > ratio * typical and score - typical > margin
+
+
+def orientation_poses(poses: list[np.ndarray], centre_m: np.ndarray, roll_rad: float) -> list[np.ndarray]:
+    """Each pose (23,) as given and turned palm away (180 deg about the hand's long axis), each of those
+    rolled by 0 and +-``roll_rad`` about that axis, all about ``centre_m`` (3,): 6 poses per input."""
+    out = []
+    centre = np.asarray(centre_m, dtype=np.float64)
+    for base in poses:
+        base = np.asarray(base, dtype=np.float64)
+        axis = quaternion_to_matrix(base[QUAT])[:, 1]  # the hand's long axis (towards the wrist)
+        for turn in (0.0, np.pi):
+            for roll in (0.0, roll_rad, -roll_rad):
+                q = quat_from_axis_angle(axis, turn + roll)
+                r = quaternion_to_matrix(q)
+                pose = base.copy()
+                pose[POS] = centre + r @ (base[POS] - centre)
+                pose[QUAT] = quat_multiply(q, base[QUAT])
+                out.append(pose)
+    return out
 

@@ -19,10 +19,14 @@ a resumed run gives exactly the rows of an uninterrupted one.
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import logging
 import multiprocessing as mp
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,15 +46,19 @@ from ..io.session import BadFrame, Frame, Session
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import N_KEYPOINTS, N_POSE, named_pose
+from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_energy
+from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
 from .objective import Objective, TiledObservation, penalty
-from .policies import blob_poses, cut_forearm, predict_pose, seed_swarm, track_lost
-from .pso import PSO, Swarm, disturbance_amplitudes
+from .policies import (blob_poses, cut_forearm, far_from_landmarks, orientation_poses, predict_pose, score_jumped,
+                       seed_swarm, track_lost)
+from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
 
-STAGES = ("load", "preprocess", "skin", "isolate", "kinematics", "render", "objective", "optimise", "total")
+log = logging.getLogger(__name__)
+
+STAGES = ("load", "preprocess", "skin", "isolate", "landmarks", "kinematics", "render", "objective", "optimise", "total")
 
 
 @dataclass
@@ -107,6 +115,7 @@ class Evaluator:
         self.model, self.renderer, self.objective = model, renderer, objective
         self.clock = StageTimer(("kinematics", "render", "objective"))
         self.obs: TiledObservation | None = None
+        self.keypoints: np.ndarray | None = None  # (P, 21, 3) m of the last energies() call
         self._conns, self._procs = [], []
         ctx = mp.get_context("spawn")
         for _ in range(max(0, workers - 1)):
@@ -126,7 +135,9 @@ class Evaluator:
         """(P, 3) F1, F2, F3 of hypotheses (P, 23)."""
         clock = self.clock
         with clock("kinematics"):
-            transforms = self.model.forward(poses).primitive_transforms.astype(np.float32)
+            kin = self.model.forward(poses)
+            self.keypoints = kin.keypoints  # for terms beyond the rendered ones (the landmark term)
+            transforms = kin.primitive_transforms.astype(np.float32)
         parts = np.array_split(np.arange(len(poses)), len(self._conns) + 1)
         with clock("render"):  # this process's own pass
             for conn, idx in zip(self._conns, parts[1:]):
@@ -174,6 +185,15 @@ class Tracker:
         self.cfg = cfg
         self.size, self.intrinsics = size, intrinsics
         self.model = model or HandModel.from_config(cfg.hand)
+        lc = cfg.landmarks
+        # beyond the thesis (issue 16): the landmark network; None = the thesis's tracker, unchanged
+        self.landmarks = LandmarkStage(lc, intrinsics) if lc.enabled else None
+        self.handedness_known = cfg.hand.handedness != "auto" or self.landmarks is None or model is not None
+        self.scale_known = not cfg.hand.estimate_scale or self.landmarks is None or model is not None
+        self.scale_estimate = ScaleEstimate(frames=lc.scale_frames)
+        self.hand_estimate: dict = {}  # what was learned about the hand from the data (poses.h5 attribute)
+        self.hand_changed = False  # set when the model changed; the caller records it and clears the flag
+        self._recent_f: deque = deque(maxlen=10)  # F of the last tracked frames (loss by a score jump)
         self.skin_model = skin_model or SkinModel.from_config(cfg.skin)
         self.segmenter = Segmenter(self.skin_model, cfg.segment)
         self.objective = Objective(cfg.objective, (cfg.segment.depth_min_m, cfg.segment.depth_max_m))
@@ -189,15 +209,87 @@ class Tracker:
         self._template = named_pose("open-palm", (0.0, 0.0, 0.0))  # fig. 3.10, wrist at the origin
         self._template_centre = self.hand_centre(self.model.forward(self._template).keypoints[0])
 
+    # -- the hand model learned from the data (handedness, scale) --
+    def set_hand(self, hand_scale: float | None = None, handedness: str | None = None) -> None:
+        """Rebuild the hand model with another ``hand_scale`` and/or ``handedness`` (the renderer's
+        primitives do not change: only the transforms it is sent do)."""
+        hc = dataclasses.replace(self.cfg.hand, hand_scale=float(hand_scale or self.model.hand_scale),
+                                 handedness=handedness or self.model.handedness)
+        self.model = HandModel.from_config(hc)
+        self.evaluator.model = self.model
+        self.pso.model = self.model
+        self._template_centre = self.hand_centre(self.model.forward(self._template).keypoints[0])
+        self.hand_changed = True
+
+    def restore_hand(self, estimate: dict, last_frame: int) -> None:
+        """Learn the hand as an earlier run had learned it after frame ``last_frame``: replays its
+        poses.h5 ``hand_estimate`` (the handedness and the frame it was decided on, the per-frame scale
+        estimates) up to that frame, so a resumed run goes on exactly as an uninterrupted one."""
+        side, decided = estimate.get("handedness"), estimate.get("handedness_frame")
+        if not self.handedness_known and side in ("right", "left") and decided is not None \
+                and decided <= last_frame:
+            self._decide_handedness(side, float(estimate.get("right_score", 0.5)), int(decided))
+        if not self.scale_known:
+            for frame, value in estimate.get("scale_history", []):
+                if frame <= last_frame:
+                    self._add_scale(int(frame), float(value))
+        self.hand_changed = False
+
+    def hand_attributes(self) -> dict[str, str]:
+        """The poses.h5 attributes of the hand as now known: ``hand_model`` (the model's JSON) and
+        ``hand_estimate`` (JSON: what was learned from the data: handedness, right_score, hand_scale,
+        scale_frames)."""
+        return {"hand_model": json.dumps(self.model.to_dict()), "hand_estimate": json.dumps(self.hand_estimate)}
+
+    def _hand_length_m(self) -> float:
+        """Wrist to middle fingertip of the open model, metres (the hand's size for E_lm)."""
+        return float(np.linalg.norm(self.model.rest_keypoints_local()[MIDDLE_TIP]))
+
+    def _learn_hand(self, flm: FrameLandmarks, frame_index: int) -> None:
+        """Handedness from the first confident landmarks; the scale from the first scale_frames fits."""
+        if not self.handedness_known:
+            self._decide_handedness("right" if flm.right >= 0.5 else "left", float(flm.right), frame_index)
+        if not self.scale_known:
+            _, scales, rms = self.landmarks.initial_poses(self.model, flm, fit_scale=True)
+            value = self.model.hand_scale * float(scales[0])
+            if self.scale_estimate.accepts(value, float(rms[0])):
+                self._add_scale(frame_index, value)
+
+    def _decide_handedness(self, side: str, right_score: float, frame_index: int) -> None:
+        self.hand_estimate.update(handedness=side, right_score=right_score, handedness_frame=frame_index)
+        self.handedness_known = True
+        if side != self.model.handedness:
+            self.set_hand(handedness=side)
+        self.hand_changed = True
+
+    def _add_scale(self, frame_index: int, value: float) -> None:
+        """One frame's scale estimate: the model takes the median so far when it moved by > 0.5 %."""
+        self.scale_estimate.add(value, 0.0)
+        median = self.scale_estimate.value
+        history = self.hand_estimate.setdefault("scale_history", [])
+        history.append([frame_index, value])
+        self.hand_estimate.update(hand_scale=median, scale_frames=len(history))
+        if abs(median - self.model.hand_scale) > 0.005 * median:
+            self.set_hand(hand_scale=median)
+        self.hand_changed = True
+        self.scale_known = self.scale_estimate.final
+
     # -- state carried between frames --
-    def resume_from(self, pose: np.ndarray | None, before: np.ndarray | None = None) -> None:
+    def resume_from(self, pose: np.ndarray | None, before: np.ndarray | None = None,
+                    recent_scores=()) -> None:
         """Continue after a frame whose stored pose (23,) was ``pose`` and the one before it
-        ``before`` (None/NaN: not tracked)."""
+        ``before`` (None/NaN: not tracked); ``recent_scores``: the scores F of the tracked rows since
+        the last untracked one (the loss test by a score jump compares against them)."""
         def valid(p):
             p = None if p is None else np.asarray(p, dtype=np.float32)
             return None if p is None or not np.isfinite(p).all() else p
         self.previous = valid(pose)
         self.before = valid(before) if self.previous is not None else None
+        self._recent_f.clear()
+        if self.landmarks is not None:
+            self.landmarks.reset()
+        if self.previous is not None:
+            self._recent_f.extend(float(f) for f in recent_scores)
 
     def hand_centre(self, keypoints: np.ndarray) -> np.ndarray:
         """(3,) the centre of a hand's keypoints (21, 3), metres."""
@@ -214,31 +306,54 @@ class Tracker:
         timing = {"load": load_s, **obs.timing}
         if not obs.hand_found:
             self.previous = self.before = None
+            if self.landmarks is not None:
+                self.landmarks.reset()
+                self._recent_f.clear()
             timing["total"] = time.perf_counter() - t_start + load_s
             return FrameResult.empty(frame.index, STATUS_NO_HAND, timing)
 
+        flm = None
+        if self.landmarks is not None:
+            self.landmarks.clock.reset()
+            # the crop: the previous pose's projected keypoints (stored in poses.h5, so a resumed run
+            # crops as an uninterrupted one), else the blob
+            hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
+            flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self._hand_length_m(), hint)
+            if flm is not None and flm.found:
+                self._learn_hand(flm, frame.index)
+                if self.hand_changed and self.previous is not None:
+                    prev_kp = self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut_m > 0:
             obs = cut_forearm(obs, prev_kp, self.intrinsics, self.cfg.tracking.forearm_cut_m)
         rng = np.random.default_rng([self.cfg.pso.seed, frame.index])
         t_opt = time.perf_counter()
         status = STATUS_TRACKED
         if self.previous is None:
-            swarm = self._initialise(obs, rng)
+            swarm = self._initialise(obs, rng, flm)
             status = STATUS_REINITIALISED
         else:
-            swarm = self._optimise(self._seed_swarm(self.previous, rng, predicted=self._predict()), obs, rng)
-            if self._lost(swarm, obs):
-                retry = self._initialise(obs, rng)
+            swarm = self._optimise(self._seed_swarm(self.previous, rng, predicted=self._predict()), obs, rng,
+                                   flm=flm)
+            if self._lost(swarm, obs, flm):
+                retry = self._initialise(obs, rng, flm)
                 if retry.best_score < swarm.best_score:
                     swarm, status = retry, STATUS_REINITIALISED
         pose = swarm.best.astype(np.float32)
         kp = self.model.forward(pose.astype(np.float64)).keypoints[0]
         energy, score = swarm.best_detail, swarm.best_score  # as the search scored the chosen hypothesis
+        if self.landmarks is not None:  # the row's score is F (formats.md 2), without lambda_4 E_lm
+            score = float(self.objective.score(energy[None])[0])
         self.before = self.previous if status == STATUS_TRACKED else None
         self.previous = pose
         elapsed = time.perf_counter() - t_opt
         timing.update(ev.clock.seconds)
-        timing["optimise"] = max(0.0, elapsed - ev.clock.total())
+        inside = ev.clock.total()
+        if self.landmarks is not None:
+            self._recent_f.append(float(np.float32(score)))  # as poses.h5 stores it (for --resume)
+            lm = self.landmarks.clock.seconds
+            timing["landmarks"] = lm["landmarks"] + lm["ik"]
+            inside += lm["ik"]  # the inverse kinematics ran inside the optimisation's clock
+        timing["optimise"] = max(0.0, elapsed - inside)
         timing["total"] = time.perf_counter() - t_start + load_s
         # the last generation, best first; an initialisation search's larger swarm is cut to p particles
         keep = np.argsort(swarm.scores, kind="stable")[:self.cfg.pso.particles]
@@ -273,28 +388,59 @@ class Tracker:
         return Roi.around(np.vstack(pts), self.cfg.render.roi_padding, self.size, aspect=tw / th)
 
     def _optimise(self, initial: np.ndarray, obs: Observation,
-                  rng: np.random.Generator, generations: int | None = None) -> Swarm:
+                  rng: np.random.Generator, generations: int | None = None,
+                  flm: FrameLandmarks | None = None) -> Swarm:
         roi = self._roi(obs, self.model.forward(initial[0]).keypoints[0])
         self.evaluator.set_observation(self.objective.prepare(obs.depth_mm, obs.mask, roi, self.tile))
+        oc = self.cfg.objective
+        with_landmarks = flm is not None and flm.found and oc.lambda4 > 0
 
         def score(poses):
             energies = self.evaluator.energies(poses)
-            return self.objective.score(energies), energies
+            f = self.objective.score(energies)
+            if with_landmarks:  # F + lambda_4 E_lm (beyond the thesis)
+                f = f + oc.lambda4 * landmark_energy(self.evaluator.keypoints, self.intrinsics, flm.uv, flm.weights,
+                                                     flm.hand_size_px, oc.landmark_cap, oc.landmark_tolerance)
+            return f, energies
 
         return self.pso.run(initial, score, rng, generations)
 
-    def _lost(self, swarm: Swarm, obs: Observation) -> bool:
-        centre = self.hand_centre(self.model.forward(swarm.best).keypoints[0])
-        return track_lost(swarm.best_score, centre, obs.centroid_m, self.cfg.tracking)
+    def _lost(self, swarm: Swarm, obs: Observation, flm: FrameLandmarks | None = None) -> bool:
+        """Lost by the thesis-era tests (:func:`track_lost`); with landmarks also when the model's
+        keypoints are far from confident landmarks or F jumped against the last frames."""
+        kp = self.model.forward(swarm.best).keypoints[0]
+        f = swarm.best_score
+        if self.landmarks is not None:
+            f = float(self.objective.score(swarm.best_detail[None])[0])  # F without the landmark term
+        if track_lost(f, self.hand_centre(kp), obs.centroid_m, self.cfg.tracking):
+            return True
+        if self.landmarks is None:
+            return False
+        lc = self.cfg.landmarks
+        if flm is not None and flm.found and far_from_landmarks(kp, self.intrinsics, flm.uv, flm.weights,
+                                                                flm.hand_size_px, lc.loss_distance):
+            log.debug("frame lost: the model is far from the landmarks")
+            return True
+        if score_jumped(f, self._recent_f, lc.loss_score_jump):
+            log.debug("frame lost: F %.3f jumped against the last frames' %s", f, list(self._recent_f))
+            return True
+        return False
 
     # -- (re-)initialisation from the blob --
     def blob_poses(self, obs: Observation) -> list[np.ndarray]:
         """Open-palm poses (23,) placed at the blob (:func:`~handtrack_cli.track.policies.blob_poses`)."""
         return blob_poses(obs.mask, obs.centroid_m, self._template, self._template_centre)
 
-    def _initialise(self, obs: Observation, rng: np.random.Generator) -> Swarm:
-        """Start afresh at the blob when place_at_blob (else at the fixed open-palm pose)."""
+    def _initialise(self, obs: Observation, rng: np.random.Generator, flm: FrameLandmarks | None = None) -> Swarm:
+        """Start afresh: from the landmarks (their IK fits) when found; with the landmark stage but no
+        landmarks, from many orientations at the blob; else (the thesis's tracker) at the blob when
+        place_at_blob, else at the fixed open-palm pose."""
         ic = self.cfg.init
+        if self.landmarks is not None:
+            if flm is not None and flm.found:
+                return self._initialise_from_landmarks(obs, rng, flm)
+            if ic.place_at_blob:
+                return self._initialise_from_orientations(obs, rng)
         starts = self.blob_poses(obs) if ic.place_at_blob else [named_pose("open-palm")]
         best = None
         for start in starts:
@@ -303,6 +449,38 @@ class Tracker:
             if best is None or swarm.best_score < best.best_score:
                 best = swarm
         return best
+
+    def _initialise_from_landmarks(self, obs: Observation, rng: np.random.Generator,
+                                   flm: FrameLandmarks) -> Swarm:
+        """One search seeded with the IK fits of the lifted landmarks (best first) and disturbed copies
+        of the best fit."""
+        ic, lc = self.cfg.init, self.cfg.landmarks
+        fits, _, _ = self.landmarks.initial_poses(self.model, flm)
+        variants = fits[:max(1, min(lc.init_variants, ic.particles - 1))]
+        copies = disturbed_copies(variants[0], ic.particles - len(variants), self.amplitudes, lc.init_spread, rng)
+        initial = project_to_pose_space(np.vstack([variants, copies]), self.model)
+        return self._optimise(initial, obs, rng, generations=lc.init_generations, flm=flm)
+
+    def orientation_poses(self, obs: Observation) -> list[np.ndarray]:
+        """Start poses (23,) at the blob without landmarks (:func:`~handtrack_cli.track.policies.
+        orientation_poses`): both directions of its axis x palm towards / away x rolled by 0,
+        +-``landmarks.blob_rolls_deg`` about the hand's axis."""
+        centre = self.hand_centre(self.model.forward(self.blob_poses(obs)[0]).keypoints[0])
+        return orientation_poses(self.blob_poses(obs), centre, np.radians(self.cfg.landmarks.blob_rolls_deg))
+
+    def _initialise_from_orientations(self, obs: Observation, rng: np.random.Generator) -> Swarm:
+        """A short search (p particles, blob_generations) from each of :meth:`orientation_poses`, then
+        the initialisation search (init.particles x init.generations) from the best of them."""
+        ic, lc = self.cfg.init, self.cfg.landmarks
+        best = None
+        for start in self.orientation_poses(obs):
+            swarm = self._optimise(self._seed_swarm(start, rng, spread=ic.spread), obs, rng,
+                                   generations=lc.blob_generations)
+            if best is None or swarm.best_score < best.best_score:
+                best = swarm
+        initial = self._seed_swarm(best.best, rng, particles=ic.particles, spread=lc.init_spread)
+        final = self._optimise(initial, obs, rng, generations=ic.generations)
+        return final if final.best_score <= best.best_score else best
 
     def close(self) -> None:
         self.evaluator.close()
@@ -354,6 +532,20 @@ def resume_point(done: Poses) -> tuple[np.ndarray | None, np.ndarray | None, int
     return last, before, int(done.frame_index[-1])
 
 
+def resume_extras(done: Poses) -> tuple[list[float], dict]:
+    """What else a resumed run with landmarks needs from the rows already written (issue 16): the
+    scores F of the tracked rows since the last untracked one (the last 10: the loss test by a score
+    jump) and the learned hand (the ``hand_estimate`` attribute, for :meth:`Tracker.restore_hand`)."""
+    tracked = np.isin(done.status, (STATUS_TRACKED, STATUS_REINITIALISED))
+    since = len(tracked) - (int(np.flatnonzero(~tracked)[-1]) + 1 if (~tracked).any() else 0)
+    recent = [float(x) for x in done.score[len(tracked) - since:][-10:]]
+    try:
+        estimate = json.loads(done.attrs.get("hand_estimate", "") or "{}")
+    except ValueError:
+        estimate = {}
+    return recent, estimate if isinstance(estimate, dict) else {}
+
+
 def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | None = None,
                   skin_model: SkinModel | None = None, resume: tuple | None = None, save_swarm: bool = False,
                   progress=None, on_bad_frame=None, tracker: "Tracker | None" = None) -> list[FrameResult]:
@@ -381,6 +573,9 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                     on_bad_frame(item)
             else:
                 result = tracker.track(item, load_s)
+            if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
+                writer.set_attributes(tracker.hand_attributes())
+                tracker.hand_changed = False
             if writer is not None:
                 _append_whole(writer, PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
                                               result.energy, result.status, result.timing,

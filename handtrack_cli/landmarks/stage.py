@@ -1,0 +1,119 @@
+"""The landmark stage of the tracker: one frame's landmarks, lifted, and the poses they suggest.
+
+Per frame, :meth:`LandmarkStage.observe` crops the hand (from the previous
+frame's landmarks when they were confident, else from the observation's skin
+blob, both directions of its axis), runs the network, keeps the crop with
+the highest presence, lifts the landmarks by the frame's depth and returns
+:class:`FrameLandmarks` (landmarks, presence, handedness, lifted 3D points,
+the weights of the landmark term and the hand's size in pixels).
+:meth:`LandmarkStage.initial_poses` fits the hand model to the lifted
+points by inverse kinematics from a few starts and returns the fitted poses,
+best first, with the scale each fit suggests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..timing import StageTimer
+from .energy import KEYPOINT_WEIGHTS
+from .ik import fit_pose, rigid_start
+from .lifting import lift_landmarks
+from .network import LandmarkNetwork, crop_from_landmarks, crop_from_mask
+
+#: Joint-angle starts of the inverse kinematics (fractions of each angle's upper limit): open, half
+#: closed, nearly closed.
+_START_CURLS = (0.0, 0.4, 0.8)
+
+
+@dataclass
+class FrameLandmarks:
+    """The landmarks of one frame.
+
+    ``uv`` (21, 2) pixels; ``presence``; ``right`` (probability of a right
+    hand); ``points_m`` (21, 3) lifted joint centres, camera frame, metres;
+    ``measured`` (21,) bool (depth from the sensor, not from the network);
+    ``world_m`` (21, 3) the network's metric landmarks; ``found``: presence
+    at least the configured minimum; ``weights`` (21,) of the landmark term
+    (presence times :data:`KEYPOINT_WEIGHTS`, 0 when not found);
+    ``hand_size_px`` the hand's length in pixels at its depth.
+    """
+
+    uv: np.ndarray
+    presence: float
+    right: float
+    points_m: np.ndarray
+    measured: np.ndarray
+    world_m: np.ndarray
+    found: bool
+    weights: np.ndarray
+    hand_size_px: float
+
+
+class LandmarkStage:
+    """Runs the landmark network on the frames of one session (``cfg``: the ``landmarks`` section)."""
+
+    def __init__(self, cfg, intrinsics, network: LandmarkNetwork | None = None):
+        self.cfg = cfg
+        self.intrinsics = intrinsics
+        self.network = network or LandmarkNetwork(threads=cfg.threads, model_dir=cfg.model_dir or None)
+        self.previous_uv: np.ndarray | None = None
+        self.clock = StageTimer(("landmarks", "ik"))  # seconds: network + lifting, inverse kinematics
+
+    def reset(self) -> None:
+        """Forget the previous frame's landmarks (the next crop comes from the blob)."""
+        self.previous_uv = None
+
+    def observe(self, rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray | None,
+                hand_length_m: float, hint_uv: np.ndarray | None = None) -> FrameLandmarks | None:
+        """The landmarks of a frame: ``rgb`` (H, W, 3) uint8, ``depth_mm`` (H, W) the frame's depth in mm,
+        ``mask`` (H, W) bool the hand blob (or None), ``hand_length_m`` the model's wrist-to-middle-tip
+        length, ``hint_uv`` (21, 2) the tracked model's projected keypoints (the crop when given; else the
+        previous call's landmarks when confident; else the blob). None when there is nothing to crop."""
+        with self.clock("landmarks"):
+            return self._observe(rgb, depth_mm, mask, hand_length_m, hint_uv)
+
+    def _observe(self, rgb, depth_mm, mask, hand_length_m, hint_uv):
+        c = self.cfg
+        lm = None
+        previous = hint_uv if hint_uv is not None else self.previous_uv
+        if previous is not None and np.isfinite(previous).all():
+            lm = self.network.detect(rgb, [crop_from_landmarks(previous, c.crop_scale)])
+        if (lm is None or lm.presence[0] < c.min_presence) and mask is not None and mask.any():
+            blob = self.network.detect_refined(rgb, crop_from_mask(mask, c.crop_scale), c.crop_scale)
+            if lm is None or (len(blob) and blob.presence.max() > lm.presence[0]):
+                lm = blob
+        if lm is None or len(lm) == 0:
+            self.previous_uv = None
+            return None
+        lm = lm.best()
+        uv, presence = lm.uv[0], float(lm.presence[0])
+        found = presence >= c.min_presence
+        self.previous_uv = uv if found else None
+        points, measured = lift_landmarks(uv, lm.z_px[0], depth_mm, self.intrinsics, window_m=c.lift_window_m)
+        z = np.nanmedian(points[:, 2]) if np.isfinite(points).any() else np.nan
+        size_px = float(hand_length_m * self.intrinsics.fx / z) if np.isfinite(z) and z > 0 else float(
+            np.ptp(uv, axis=0).max())
+        weights = presence * KEYPOINT_WEIGHTS if found else np.zeros(21)
+        return FrameLandmarks(uv, presence, float(lm.right[0]), points, measured, lm.world_m[0], found, weights,
+                              size_px)
+
+    def initial_poses(self, model, flm: FrameLandmarks, fit_scale: bool = False
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Poses (V, 23) fitted to the lifted landmarks from V starts, best (lowest RMS) first, with the
+        scale (V,) relative to ``model`` each fit suggests (1 without ``fit_scale``) and the RMS (V,) m."""
+        with self.clock("ik"):
+            return self._initial_poses(model, flm, fit_scale)
+
+    def _initial_poses(self, model, flm: FrameLandmarks, fit_scale: bool):
+        starts, scales = [], []
+        for curl in _START_CURLS:
+            pose, s = rigid_start(model, flm.points_m, curl * model.upper[7:], with_scale=fit_scale)
+            starts.append(pose)
+            scales.append(s)
+        r = fit_pose(model, flm.points_m, np.array(starts), weights=KEYPOINT_WEIGHTS, fit_scale=fit_scale,
+                     initial_scale=np.array(scales), iterations=self.cfg.ik_iterations)
+        order = np.argsort(r.rms_m, kind="stable")
+        return r.poses[order], r.scales[order], r.rms_m[order]

@@ -1,0 +1,148 @@
+"""The landmark stage (issue 16): model files, the real network on rendered hands, lifting, IK."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from handtrack_cli.landmarks import (HAND_LANDMARK, KEYPOINT_WEIGHTS, HandCrop, LandmarkNetwork, ModelFileError,
+                                     crop_from_mask, fetch_models, fit_pose, landmark_energy, lift_landmarks,
+                                     missing_models, model_path, rigid_start)
+
+pytestmark = pytest.mark.xdist_group("landmarks")
+
+
+def _have_model() -> bool:
+    return not missing_models()
+
+
+needs_model = pytest.mark.skipif(not _have_model(), reason="landmark model not fetched (make setup)")
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """One noise-free synthetic 640x480 frame of an open right hand and one of a left hand."""
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.synth import synthesize
+
+    out = {}
+    for hand in ("right", "left"):
+        path = tmp_path_factory.mktemp(hand) / "s"
+        synthesize(path, "static", 1, seed=1, handedness=hand, noise="none")
+        s = Session(path)
+        out[hand] = (s, s.read(0), read_ground_truth(s.ground_truth_path).keypoints[0])
+    return out
+
+
+def _detect(net, session, frame):
+    from handtrack_cli.observe import Segmenter, SkinModel
+
+    obs = Segmenter(SkinModel.load()).observe(frame, session.intrinsics)
+    return net.detect_refined(frame.rgb, crop_from_mask(obs.mask))
+
+
+@needs_model
+def test_network_finds_landmarks_near_projected_truth(rendered):
+    """The real network on a rendered right hand gives 21 landmarks whose median distance to the
+    projected ground truth is a few pixels (under 5 % of the hand's 190-pixel length)."""
+    s, frame, truth = rendered["right"]
+    lm = _detect(LandmarkNetwork(), s, frame)
+    assert lm.uv.shape == (1, 21, 2) and lm.presence[0] > 0.5
+    err = np.linalg.norm(lm.uv[0] - s.intrinsics.project(truth), axis=1)
+    assert np.median(err) < 9.0, err.round(1)
+    assert err[[5, 6, 9, 10, 13, 14, 17, 18]].max() < 15.0, err.round(1)  # MCPs and PIPs of the fingers
+    assert lm.world_m.shape == (1, 21, 3) and 0.12 < np.linalg.norm(lm.world_m[0, 12] - lm.world_m[0, 0]) < 0.25
+
+
+@needs_model
+def test_handedness_score_tells_left_from_right(rendered):
+    """The handedness output is above 0.5 for the rendered right hand and below it for the left one."""
+    net = LandmarkNetwork()
+    assert _detect(net, *rendered["right"][:2]).right[0] > 0.5
+    assert _detect(net, *rendered["left"][:2]).right[0] < 0.5
+
+
+def test_crop_maps_crop_pixels_onto_the_image():
+    """A rotated crop's affine map sends the crop's centre to its centre and its up direction onto the
+    image direction (sin a, -cos a), scaled by side / 224."""
+    crop = HandCrop((300.0, 200.0), 112.0, np.pi / 2)
+    m = crop.crop_to_image()
+    centre = m @ np.array([111.5, 111.5, 1.0])
+    up = m @ np.array([111.5, 11.5, 1.0]) - centre  # 100 crop pixels up
+    np.testing.assert_allclose(centre, (300.0, 200.0), atol=1e-9)
+    np.testing.assert_allclose(up, (50.0, 0.0), atol=1e-9)
+
+
+def test_lifting_puts_joint_centres_behind_the_surface(rendered):
+    """Projected true keypoints lifted by the exact depth land within 10 mm (mean) of the true joints."""
+    s, frame, truth = rendered["right"]
+    uv = s.intrinsics.project(truth)
+    points, measured = lift_landmarks(uv, None, frame.depth, s.intrinsics)
+    err = np.linalg.norm(points - truth, axis=1)
+    assert measured.sum() >= 19
+    assert err.mean() < 0.010, (err * 1000).round(1)
+
+
+def test_ik_recovers_a_pose_from_its_exact_keypoints():
+    """Levenberg-Marquardt IK started from the rigid palm alignment recovers random poses: every
+    keypoint within 2 mm, and the hand's scale when it is fitted too."""
+    from handtrack_cli.model import HandModel
+    from handtrack_cli.pose import named_pose, project_to_pose_space
+    from handtrack_cli.rotations import quat_from_axis_angle
+
+    model = HandModel.load()
+    rng = np.random.default_rng(3)
+    for name in ("open-palm", "fist", "point", "pinch"):
+        pose = named_pose(name)
+        pose[7:] += rng.uniform(-0.2, 0.2, 16)
+        pose[:4] = quat_from_axis_angle(rng.normal(size=3), rng.uniform(0.0, 2.5))
+        pose = project_to_pose_space(pose, model)
+        truth = model.forward(pose).keypoints[0]
+        starts = np.array([rigid_start(model, truth, c * model.upper[7:])[0] for c in (0.0, 0.4, 0.8)])
+        fit = fit_pose(model, truth, starts, iterations=30)
+        assert fit.errors_m[fit.best].max() < 0.002, (name, fit.errors_m[fit.best].max())
+        smaller = HandModel.load(hand_scale=0.9).forward(pose).keypoints[0]
+        start, scale0 = rigid_start(model, smaller, None, with_scale=True)
+        fit = fit_pose(model, smaller, start[None], fit_scale=True, initial_scale=scale0, iterations=30)
+        assert abs(fit.scales[0] - 0.9) < 0.01 and fit.errors_m[0].max() < 0.002
+
+
+def test_landmark_energy_is_a_capped_fraction_of_the_hand_size():
+    """E_lm is 0 on the landmarks, the normalised distance for small offsets and at most the cap."""
+    from handtrack_cli.camera import KINECT_V1
+
+    kp = np.tile(np.array([0.0, 0.0, 0.5]), (3, 21, 1))
+    kp[:, :, 0] += np.linspace(-0.05, 0.05, 21)
+    uv = KINECT_V1.project(kp[0])
+    kp[1, :, 0] += 0.5 / KINECT_V1.fx  # one pixel at 0.5 m
+    kp[2, :, 0] += 1.0
+    e = landmark_energy(kp, KINECT_V1, uv, KEYPOINT_WEIGHTS, hand_size_px=100.0, cap=0.3)
+    assert e[0] == pytest.approx(0.0, abs=1e-12)
+    assert e[1] == pytest.approx(0.01, rel=1e-6)
+    assert e[2] == pytest.approx(0.3)
+
+
+def test_missing_or_corrupt_model_is_a_one_line_error(tmp_path):
+    """A missing model file and one with the wrong bytes each give one line naming the file and saying
+    how to get it; `handtrack landmarks check` exits 2 with that line."""
+    with pytest.raises(ModelFileError) as missing:
+        LandmarkNetwork(model_dir=tmp_path)
+    assert "missing" in str(missing.value) and "make setup" in str(missing.value)
+    assert str(tmp_path / HAND_LANDMARK.name) in str(missing.value) and "\n" not in str(missing.value)
+    (tmp_path / HAND_LANDMARK.name).write_bytes(b"not a model")
+    with pytest.raises(ModelFileError) as corrupt:
+        model_path(HAND_LANDMARK, tmp_path)
+    assert "corrupt" in str(corrupt.value) and "\n" not in str(corrupt.value)
+    r = subprocess.run([sys.executable, "-m", "handtrack_cli.cli", "landmarks", "check", "--dir", str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "missing or corrupt" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@needs_model
+def test_fetch_does_nothing_when_the_files_are_there():
+    """fetch_models returns the checked paths without downloading when every file passes its checksum."""
+    paths = fetch_models()
+    assert [p.name for p in paths] == ["hand_landmark_full.tflite", "palm_detection_full.tflite"]

@@ -1,0 +1,118 @@
+"""The tracker with learned landmarks in the loop (issue 16), through the real CLI and the Tracker."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handtrack_cli.landmarks import missing_models
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "session"
+BEFORE = REPO / "tests" / "data" / "tracker_before_landmarks.npz"
+
+pytestmark = pytest.mark.xdist_group("landmarks")
+needs_model = pytest.mark.skipif(bool(missing_models()), reason="landmark model not fetched (make setup)")
+
+
+def _handtrack(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "handtrack_cli.cli", *map(str, args)], capture_output=True,
+                          text=True, env={**os.environ, **(env or {})})
+
+
+def test_landmarks_off_gives_the_rows_of_the_tracker_before_landmarks(tmp_path):
+    """`track --landmarks off` reproduces, bit for bit, the rows the tracker wrote before issue 16 on the
+    bundled example (frames 0-9, one worker, seed 0; tests/data/make_tracker_before_landmarks.py)."""
+    from handtrack_cli.io import read_poses
+
+    out = tmp_path / "off.h5"
+    r = _handtrack("-q", "track", EXAMPLE, "-o", out, "--end", 10, "--workers", 1, "--landmarks", "off",
+                   env={"HANDTRACK_MODEL_DIR": str(tmp_path / "no-models")})  # off needs no model file
+    assert r.returncode == 0, r.stderr
+    ref, rows = np.load(BEFORE), read_poses(out)
+    for name in ("frame_index", "poses", "keypoints", "score", "energy", "status"):
+        assert np.array_equal(getattr(rows, name), ref[name]), name
+
+
+def test_missing_model_is_one_line_when_tracking_with_landmarks(tmp_path):
+    """`track` with landmarks on and no model file stops with one line saying how to get the model."""
+    r = _handtrack("track", EXAMPLE, "-o", tmp_path / "x.h5", "--end", 2,
+                   env={"HANDTRACK_MODEL_DIR": str(tmp_path / "no-models")})
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "hand_landmark_full.tflite" in lines[0] and "make setup" in lines[0]
+
+
+@needs_model
+def test_auto_hand_picks_left_for_a_left_hand(tmp_path):
+    """`--hand auto` (the default) tracks a synthetic left hand with the left model, and poses.h5 records
+    the learned handedness and a plausible estimated scale (the true one is 1)."""
+    from handtrack_cli.io import read_ground_truth, read_poses
+    from handtrack_cli.synth import synthesize
+
+    session = tmp_path / "left"
+    synthesize(session, "static", 5, seed=2, handedness="left", size=(320, 240))
+    out = tmp_path / "left.h5"
+    r = _handtrack("-q", "track", session, "-o", out, "--workers", 1)
+    assert r.returncode == 0, r.stderr
+    rows = read_poses(out)
+    model = json.loads(rows.attrs["hand_model"])
+    learned = json.loads(rows.attrs["hand_estimate"])
+    assert model["handedness"] == "left" and learned["handedness"] == "left" and learned["right_score"] < 0.5
+    assert 0.85 < learned["hand_scale"] < 1.15 and model["hand_scale"] == pytest.approx(learned["hand_scale"], rel=0.006)
+    truth = read_ground_truth(session / "ground_truth.h5").keypoints
+    err = np.linalg.norm(rows.keypoints - truth, axis=2).mean(axis=1)
+    assert err.mean() < 0.02, err
+
+
+@needs_model
+def test_a_flipped_initial_guess_is_corrected_with_landmarks():
+    """Started from the true pose turned palm-away (a wrong basin the depth terms alone keep), the tracker
+    with landmarks detects the loss and re-initialises from the landmarks (status 2, error < 15 mm);
+    without landmarks it stays far off."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.rotations import quat_from_axis_angle, quaternion_to_matrix
+    from handtrack_cli.synth import rotate_poses_about
+    from handtrack_cli.track import Tracker
+
+    s = Session(EXAMPLE)
+    gt = read_ground_truth(s.ground_truth_path)
+    truth = gt.poses[1].astype(np.float64)
+    axis = quaternion_to_matrix(truth[:4])[:, 1]
+    flipped = rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
+    errors = {}
+    for on in (True, False):
+        cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": on, "hand.estimate_scale": False})
+        with Tracker(cfg, s.size, s.intrinsics) as tracker:
+            tracker.resume_from(flipped.astype(np.float32))
+            result = tracker.track(s.read(1))
+        errors[on] = (float(np.linalg.norm(result.keypoints - gt.keypoints[1], axis=1).mean()), result.status)
+    assert errors[True][1] == 2 and errors[True][0] < 0.015, errors
+    assert errors[False][0] > 0.03, errors
+
+
+@needs_model
+def test_without_landmarks_the_start_is_searched_from_many_orientations():
+    """When the network finds no hand (presence never reaches min_presence = 1), the first frame is
+    searched from twelve orientations at the blob and still lands on the hand (status 2, < 20 mm)."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.track import Tracker
+
+    s = Session(EXAMPLE)
+    truth = read_ground_truth(s.ground_truth_path).keypoints[0]
+    cfg = Config().override({"tracking.workers": 1, "landmarks.min_presence": 1.0})
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        frame = s.read(0)
+        obs = tracker.segmenter.observe(frame, s.intrinsics)
+        assert len(tracker.orientation_poses(obs)) == 12
+        result = tracker.track(frame)
+    assert result.status == 2 and tracker.hand_estimate == {}
+    assert np.linalg.norm(result.keypoints - truth, axis=1).mean() < 0.02
