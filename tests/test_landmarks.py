@@ -8,9 +8,21 @@ import sys
 import numpy as np
 import pytest
 
-from handtrack_cli.landmarks import (HAND_LANDMARK, KEYPOINT_WEIGHTS, HandCrop, LandmarkNetwork, ModelFileError,
-                                     crop_from_mask, fetch_models, fit_pose, landmark_energy, lift_landmarks,
-                                     missing_models, model_path, rigid_start)
+from handtrack_cli.landmarks import (
+    HAND_LANDMARK,
+    KEYPOINT_WEIGHTS,
+    HandCrop,
+    LandmarkNetwork,
+    ModelFileError,
+    crop_from_mask,
+    fetch_models,
+    fit_pose,
+    landmark_energy,
+    lift_landmarks,
+    missing_models,
+    model_path,
+    rigid_start,
+)
 
 pytestmark = pytest.mark.xdist_group("landmarks")
 

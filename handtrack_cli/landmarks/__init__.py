@@ -10,10 +10,20 @@ Modules (one concept each): :mod:`.models` (the model files: cache, fetch, check
 from .energy import KEYPOINT_WEIGHTS, landmark_energy, projected_distances
 from .ik import IKResult, fit_pose, rigid_start
 from .lifting import KEYPOINT_RADIUS_M, lift_landmarks
-from .models import (ENV_VAR, HAND_LANDMARK, MODEL_FILES, PALM_DETECTION, ModelFile, ModelFileError,
-                     extract_models, fetch_models, missing_models, model_dir, model_path)
-from .network import (CROP_SIZE, HandCrop, LandmarkNetwork, Landmarks, crop_around, crop_from_landmarks,
-                      crop_from_mask)
+from .models import (
+                     ENV_VAR,
+                     HAND_LANDMARK,
+                     MODEL_FILES,
+                     PALM_DETECTION,
+                     ModelFile,
+                     ModelFileError,
+                     extract_models,
+                     fetch_models,
+                     missing_models,
+                     model_dir,
+                     model_path,
+)
+from .network import CROP_SIZE, HandCrop, LandmarkNetwork, Landmarks, crop_around, crop_from_landmarks, crop_from_mask
 from .scale import ScaleEstimate
 from .stage import FrameLandmarks, LandmarkStage
 

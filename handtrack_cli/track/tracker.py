@@ -43,17 +43,25 @@ from ..io.poses import (
     PosesWriter,
 )
 from ..io.session import BadFrame, Frame, Session
+from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_energy
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_energy
 from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
 from .objective import Objective, TiledObservation, penalty
-from .policies import (blob_poses, cut_forearm, far_from_landmarks, orientation_poses, predict_pose, score_jumped,
-                       seed_swarm, track_lost)
+from .policies import (
+    blob_poses,
+    cut_forearm,
+    far_from_landmarks,
+    orientation_poses,
+    predict_pose,
+    score_jumped,
+    seed_swarm,
+    track_lost,
+)
 from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
 
 log = logging.getLogger(__name__)

@@ -1,8 +1,10 @@
 """Rows of the tracker before issue 16 on examples/session (frames 0-9, workers 1, seed 0)."""
 import numpy as np
+
 from handtrack_cli.config import Config
 from handtrack_cli.io import Session
 from handtrack_cli.track import track_session
+
 cfg = Config().override({"tracking.workers": 1})
 s = Session("examples/session")
 res = track_session(s, cfg, range(10))
