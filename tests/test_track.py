@@ -320,7 +320,7 @@ def test_a_left_hand_is_tracked_with_left(tmp_path):
     assert main(["-q", "synth", str(session), "--motion", "static", "--frames", "3", "--seed", "2", "--left",
                  "--size", "320x240"]) == 0
     out = tmp_path / "left.h5"
-    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--left"]) == 0
+    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--left", "--landmarks", "off"]) == 0
     check_format("poses", out)
     p, gt = read_poses(out), read_ground_truth(session / "ground_truth.h5")
     assert json.loads(p.attrs["config"])["hand"]["handedness"] == "left"
