@@ -157,4 +157,4 @@ def test_missing_or_corrupt_model_is_a_one_line_error(tmp_path):
 def test_fetch_does_nothing_when_the_files_are_there():
     """fetch_models returns the checked paths without downloading when every file passes its checksum."""
     paths = fetch_models()
-    assert [p.name for p in paths] == ["hand_landmark_full.tflite", "palm_detection_full.tflite"]
+    assert [p.name for p in paths] == ["hand_landmark_full.tflite"]

@@ -1,13 +1,13 @@
 """The landmark network's model files: where they live, how they are fetched, how they are checked.
 
 MediaPipe's hand landmark model (``hand_landmark_full.tflite``, Apache 2.0)
-and its palm detector ship inside the ``mediapipe`` wheels up to 0.10.21
+ships inside the ``mediapipe`` wheels up to 0.10.21
 (0.10.35 and later carry none). handtrack does not depend on ``mediapipe``
 (it pulls jax and ``opencv-contrib-python``, whose ``cv2`` would replace
 ``opencv-python-headless``'s): at setup, :func:`fetch_models` downloads the
 one pinned wheel with ``pip download --no-deps`` (the ordinary registry
-client, no hub at run time), checks the wheel's SHA-256, extracts the two
-files and checks theirs. ``make setup`` runs it (``handtrack landmarks
+client, no hub at run time), checks the wheel's SHA-256, extracts the model
+file and checks its SHA-256. ``make setup`` runs it (``handtrack landmarks
 fetch``).
 
 The directory (:func:`model_dir`): the configured ``landmarks.model_dir``,
@@ -57,10 +57,13 @@ class ModelFile:
 
 HAND_LANDMARK = ModelFile("hand_landmark_full.tflite", "mediapipe/modules/hand_landmark/hand_landmark_full.tflite",
                           "11c272b891e1a99ab034208e23937a8008388cf11ed2a9d776ed3d01d0ba00e3", 5478917)
+#: The palm detector of the same wheel (not fetched: the skin blob and the previous pose give the crops;
+#: listed so that a palm-detector fallback has its pinned checksum in one place).
 PALM_DETECTION = ModelFile("palm_detection_full.tflite",
                            "mediapipe/modules/palm_detection/palm_detection_full.tflite",
                            "1b14e9422c6ad006cde6581a46c8b90dd573c07ab7f3934b5589e7cea3f89a54", 2339846)
-MODEL_FILES = (HAND_LANDMARK, PALM_DETECTION)
+#: The files :func:`fetch_models` extracts.
+MODEL_FILES = (HAND_LANDMARK,)
 
 
 def model_dir(configured: str | Path | None = None) -> Path:
