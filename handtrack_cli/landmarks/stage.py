@@ -71,12 +71,15 @@ class LandmarkStage:
         """The landmarks of a frame: ``rgb`` (H, W, 3) uint8, ``depth_mm`` (H, W) the frame's depth in mm,
         ``mask`` (H, W) bool the hand blob (or None), ``hand_length_m`` the model's wrist-to-middle-tip
         length, ``hint_uv`` (21, 2) the tracked model's projected keypoints (the crop when given; else the
-        previous call's landmarks when confident; else the blob). None when there is nothing to crop."""
+        previous call's landmarks when confident; else the blob). None when there is nothing to crop or no
+        colour (``rgb`` None: a depth-only session)."""
         with self.clock("landmarks"):
             return self._observe(rgb, depth_mm, mask, hand_length_m, hint_uv)
 
     def _observe(self, rgb, depth_mm, mask, hand_length_m, hint_uv):
         c = self.cfg
+        if rgb is None:  # a depth-only session: nothing for the network to see
+            return None
         lm = None
         previous = hint_uv if hint_uv is not None else self.previous_uv
         if previous is not None and np.isfinite(previous).all():
