@@ -116,3 +116,32 @@ def test_without_landmarks_the_start_is_searched_from_many_orientations():
         result = tracker.track(frame)
     assert result.status == 2 and tracker.hand_estimate == {}
     assert np.linalg.norm(result.keypoints - truth, axis=1).mean() < 0.02
+
+
+def test_landmark_loss_policies():
+    """far_from_landmarks fires only when the median projected distance exceeds the threshold;
+    score_jumped needs three recent scores, the ratio and the margin; orientation_poses gives six
+    rigid turns per start that keep the hand's centre and its joint angles."""
+    from handtrack_cli.camera import KINECT_V1
+    from handtrack_cli.model import HandModel
+    from handtrack_cli.pose import named_pose
+    from handtrack_cli.track.policies import far_from_landmarks, orientation_poses, score_jumped
+
+    model = HandModel.load()
+    pose = named_pose("open-palm", (0.0, 0.05, 0.5))
+    kp = model.forward(pose).keypoints[0]
+    uv = KINECT_V1.project(kp)
+    w = np.ones(21)
+    assert not far_from_landmarks(kp, KINECT_V1, uv + 10.0, w, 200.0, 0.15)  # 14 px of 200: 0.07
+    assert far_from_landmarks(kp, KINECT_V1, uv + 30.0, w, 200.0, 0.15)  # 42 px: 0.21
+    assert not far_from_landmarks(kp, KINECT_V1, uv + 30.0, np.zeros(21), 200.0, 0.15)
+    assert not score_jumped(0.5, [0.1, 0.1], 2.5)
+    assert score_jumped(0.5, [0.1, 0.1, 0.12], 2.5) and not score_jumped(0.2, [0.1, 0.1, 0.12], 2.5)
+    centre = kp.mean(axis=0)
+    turned = orientation_poses([pose], centre, np.radians(35.0))
+    assert len(turned) == 6
+    for p in turned:
+        k = model.forward(p).keypoints[0]
+        assert np.allclose(k.mean(axis=0), centre, atol=0.02) and np.allclose(p[7:], pose[7:])
+    palm_away = model.forward(turned[3]).keypoints[0]  # turned by 180 deg about the hand's long axis
+    assert np.sign(palm_away[4, 0] - palm_away[0, 0]) != np.sign(kp[4, 0] - kp[0, 0])  # the thumb changed side
