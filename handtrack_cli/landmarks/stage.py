@@ -23,6 +23,9 @@ from .ik import fit_pose, rigid_start
 from .lifting import lift_landmarks
 from .network import LandmarkNetwork, crop_from_landmarks, crop_from_mask
 
+#: Residual (m) at which a landmark's weight in the robust refit of the inverse kinematics halves.
+ROBUST_SCALE_M = 0.012
+
 #: Joint-angle starts of the inverse kinematics (fractions of each angle's upper limit): open, half
 #: closed, nearly closed.
 _START_CURLS = (0.0, 0.4, 0.8)
@@ -118,5 +121,11 @@ class LandmarkStage:
             scales.append(s)
         r = fit_pose(model, flm.points_m, np.array(starts), weights=KEYPOINT_WEIGHTS, fit_scale=fit_scale,
                      initial_scale=np.array(scales), iterations=self.cfg.ik_iterations)
+        # robust refit (one IRLS step, Cauchy weights): a landmark the hand model cannot reach (the
+        # network's thumb on an unusual hand, a lifted point on the wrong surface) loses its pull
+        c = ROBUST_SCALE_M
+        weights = KEYPOINT_WEIGHTS / (1.0 + (np.nan_to_num(r.errors_m, nan=0.0) / c) ** 2)
+        r = fit_pose(model, flm.points_m, r.poses, weights=weights, fit_scale=fit_scale, initial_scale=r.scales,
+                     iterations=self.cfg.ik_iterations)
         order = np.argsort(r.rms_m, kind="stable")
         return r.poses[order], r.scales[order], r.rms_m[order]
