@@ -6,9 +6,9 @@ For each session (with ``ground_truth.h5``): the landmark-only baseline
 with ``landmarks.enabled = false`` (the thesis's tracker) and with landmarks
 (the defaults), at the configured budget. What the tracker is told: when the
 session has a ``synth.json`` (the robust suite's sessions), the hand's side
-and, without landmarks, the hand scale a user would measure
-(``tracker_hand_scale``); with landmarks the scale is estimated
-(``--hand-scale auto``). Metrics as the robust suite's: mean 21-keypoint
+and the hand scale a user would measure (``tracker_hand_scale``), as the
+robust suite does; with landmarks that scale is only the start value,
+estimated from the first frames with landmarks (``--hand-scale auto``). Metrics as the robust suite's: mean 21-keypoint
 error and fingertip error (mm) over frames with an estimate, % of all frames
 whose largest error is below 50 mm, % frames with an estimate, steady-state
 frames/s, and per-stage milliseconds.
@@ -65,7 +65,7 @@ def compare_landmarks(sessions, base: Config | None = None, frames: int | None =
             over = {"landmarks.enabled": method == "tracker+landmarks"}
             if side:
                 over["hand.handedness"] = side
-            if scale and method == "tracker":
+            if scale:  # with landmarks only the start value: the scale is then estimated
                 over["hand.hand_scale"] = scale
             cfg = base.override(over)
             with Tracker(cfg, s.size, s.intrinsics) as tracker:
