@@ -158,3 +158,18 @@ def test_fetch_does_nothing_when_the_files_are_there():
     """fetch_models returns the checked paths without downloading when every file passes its checksum."""
     paths = fetch_models()
     assert [p.name for p in paths] == ["hand_landmark_full.tflite"]
+
+
+@needs_model
+def test_the_baseline_is_a_method_of_the_robust_suite(rendered):
+    """Loading the robust suite's plugins registers `landmarks`, the landmark-only baseline, which lifts
+    the real network's landmarks of a rendered hand to within a few centimetres of the true joints."""
+    from handtrack_cli.bench import robust
+    from handtrack_cli.config import Config
+
+    robust.load_plugins()
+    assert "landmarks" in robust.METHODS
+    s, _, truth = rendered["right"]
+    out = robust.METHODS["landmarks"].run(s.path, Config(), {})
+    assert out.keypoints.shape == (1, 21, 3) and out.status.tolist() == [0]
+    assert np.linalg.norm(out.keypoints[0] - truth, axis=1).mean() < 0.03
