@@ -100,15 +100,17 @@ def test_a_flipped_initial_guess_is_corrected_with_landmarks():
 
 @needs_model
 def test_without_landmarks_the_start_is_searched_from_many_orientations():
-    """When the network finds no hand (presence never reaches min_presence = 1), the first frame is
-    searched from twelve orientations at the blob and still lands on the hand (status 2, < 20 mm)."""
+    """With landmarks.blob_orientations and no landmarks (presence never reaches min_presence = 1), the
+    first frame is searched from twelve orientations at the blob and still lands on the hand (status 2,
+    < 20 mm)."""
     from handtrack_cli.config import Config
     from handtrack_cli.io import Session, read_ground_truth
     from handtrack_cli.track import Tracker
 
     s = Session(EXAMPLE)
     truth = read_ground_truth(s.ground_truth_path).keypoints[0]
-    cfg = Config().override({"tracking.workers": 1, "landmarks.min_presence": 1.0})
+    cfg = Config().override({"tracking.workers": 1, "landmarks.min_presence": 1.0,
+                             "landmarks.blob_orientations": True})
     with Tracker(cfg, s.size, s.intrinsics) as tracker:
         frame = s.read(0)
         obs = tracker.segmenter.observe(frame, s.intrinsics)

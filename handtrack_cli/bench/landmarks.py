@@ -107,8 +107,9 @@ def landmarks_markdown(result: dict) -> str:
     for method in dict.fromkeys(r["method"] for r in result["runs"]):
         rs = [r for r in result["runs"] if r["method"] == method]
         means = [r["mean_mm"] for r in rs if r["mean_mm"] is not None]
+        tips = [r["fingertip_mm"] for r in rs if r["fingertip_mm"] is not None]
         lines.append(f"| **mean** | **{method}** | **{_f(float(np.mean(means)) if means else None)}** | "
-                     f"{_f(float(np.mean([r['fingertip_mm'] for r in rs if r['fingertip_mm'] is not None])))} | "
+                     f"{_f(float(np.mean(tips)) if tips else None)} | "
                      f"{_f(float(np.mean([r['under_50mm'] for r in rs])), 0)}% | "
                      f"{_f(float(np.mean([r['tracked'] for r in rs])), 0)}% | "
                      f"{float(np.mean([r['fps'] for r in rs])):.2f} | | | |")

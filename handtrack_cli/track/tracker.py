@@ -447,7 +447,7 @@ class Tracker:
         if self.landmarks is not None:
             if flm is not None and flm.found:
                 return self._initialise_from_landmarks(obs, rng, flm)
-            if ic.place_at_blob:
+            if ic.place_at_blob and self.cfg.landmarks.blob_orientations:
                 return self._initialise_from_orientations(obs, rng)
         starts = self.blob_poses(obs) if ic.place_at_blob else [named_pose("open-palm")]
         best = None
