@@ -142,8 +142,9 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
             break
     kp = _keypoints(model, poses, scales)
     err = np.where(missing, np.nan, np.linalg.norm(kp - x, axis=2))
-    wsum = np.maximum(w.sum(axis=1), 1e-12)
-    rms = np.sqrt(np.nansum(w * np.nan_to_num(err) ** 2, axis=1) / wsum)
+    wsum = w.sum(axis=1)
+    rms = np.sqrt(np.nansum(w * np.nan_to_num(err) ** 2, axis=1) / np.maximum(wsum, 1e-12))
+    rms = np.where(wsum > 0, rms, np.nan)  # no target at all: no fit
     return IKResult(poses, scales, err, rms)
 
 

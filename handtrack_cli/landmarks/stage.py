@@ -23,6 +23,9 @@ from .ik import fit_pose, rigid_start
 from .lifting import lift_landmarks
 from .network import LandmarkNetwork, crop_from_landmarks, crop_from_mask
 
+#: Landmarks with a 3D point needed before the pose is fitted to them.
+MIN_LIFTED = 10
+
 #: Residual (m) at which a landmark's weight in the robust refit of the inverse kinematics halves.
 ROBUST_SCALE_M = 0.012
 
@@ -42,6 +45,7 @@ class FrameLandmarks:
     at least the configured minimum; ``weights`` (21,) of the landmark term
     (presence times :data:`KEYPOINT_WEIGHTS`, 0 when not found);
     ``hand_size_px`` the hand's length in pixels at its depth.
+    :attr:`liftable`: at least :data:`MIN_LIFTED` landmarks have a 3D point (the fit needs them).
     """
 
     uv: np.ndarray
@@ -53,6 +57,10 @@ class FrameLandmarks:
     found: bool
     weights: np.ndarray
     hand_size_px: float
+
+    @property
+    def liftable(self) -> bool:
+        return self.found and int(np.isfinite(self.points_m).all(axis=1).sum()) >= MIN_LIFTED
 
 
 class LandmarkStage:

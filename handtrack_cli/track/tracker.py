@@ -257,7 +257,7 @@ class Tracker:
         """Handedness from the first confident landmarks; the scale from the first scale_frames fits."""
         if not self.handedness_known:
             self._decide_handedness("right" if flm.right >= 0.5 else "left", float(flm.right), frame_index)
-        if not self.scale_known:
+        if not self.scale_known and flm.liftable:
             _, scales, rms = self.landmarks.initial_poses(self.model, flm, fit_scale=True)
             value = self.model.hand_scale * float(scales[0])
             if self.scale_estimate.accepts(value, float(rms[0])):
@@ -445,7 +445,7 @@ class Tracker:
         place_at_blob, else at the fixed open-palm pose."""
         ic = self.cfg.init
         if self.landmarks is not None:
-            if flm is not None and flm.found:
+            if flm is not None and flm.liftable:
                 return self._initialise_from_landmarks(obs, rng, flm)
             if ic.place_at_blob and self.cfg.landmarks.blob_orientations:
                 return self._initialise_from_orientations(obs, rng)
