@@ -177,11 +177,9 @@ class LandmarksConfig:
                                 "confident landmarks exceeds this fraction of the hand's size", default=0.15)
     loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
                                   "(and by 0.12 at least); 0 = off", default=2.5)
-    blob_orientations: bool = _doc("without landmarks (no colour, no detection), start from twelve orientations "
-                                   "at the blob (both axis directions x palm towards / away x three rolls), a "
-                                   "short search each; false: the thesis-era start (both axis directions). "
-                                   "Off by default: on the robust suite's edge-on hand it found a lower F in a "
-                                   "wrong pose (58 mm against 26 mm)", default=False)
+    blob_orientations: bool = _doc("without landmarks, start from 12 orientations at the blob (2 axis directions "
+                                   "x palm towards/away x 3 rolls); off: measured worse on an edge-on hand "
+                                   "(docs/benchmarks.md)", default=False)
     blob_rolls_deg: float = _doc("without landmarks, the blob's start poses are also rolled by +- this about "
                                  "the hand's axis (and turned palm away), degrees", default=35.0)
     blob_generations: int = _doc("without landmarks, generations of the short search per start orientation",
