@@ -1,0 +1,288 @@
+"""Depth-first hand isolation: depth-aware blobs, the hand candidate, the wrist cut (issue 15).
+
+Skin blobs connected in 2D only merge a hand with a face it touches in the
+image, and a depth-only recording has no skin at all. This module finds the
+hand from depth:
+
+1. :func:`depth_components`: connected components of the valid depth inside
+   the configured range whose neighbours are joined only when their depths
+   differ by less than ``jump_m`` (a hand in front of a face, a body or a
+   table is its own blob even where they touch in the image). Vectorised:
+   every pixel that lies more than ``jump_m`` behind one of its 8 neighbours
+   is taken out, ``cv2.connectedComponents`` labels the rest, and each pixel
+   taken out joins a neighbouring blob whose depth is within ``jump_m``.
+2. :func:`hand_candidate`: for the nearest few blobs, the part within
+   ``depth_extent_m`` of the blob's near end (the hand leads; the arm goes
+   back towards the body), cut at the wrist (:func:`wrist_cut`: the width
+   profile along the blob's principal axis, in metres at its depth), then
+   kept when it is hand-sized at its depth (area and length in metres). The
+   nearest such blob wins; when tracking, the one nearest the previous hand
+   centre, within ``track_gate_m``.
+3. The observation's working range is the candidate's depth span plus a
+   margin, clipped to the configured range (so an egocentric 0.25-0.45 m or
+   a desk-top 0.4-0.9 m range are both just bounds).
+
+Arrays: depth (H, W) in millimetres (0 = no measurement), masks (H, W) bool.
+The only Python loops run over a handful of blobs and over the 8 neighbour
+offsets, never over pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+#: The 8 neighbour offsets (dy, dx).
+_OFFSETS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def _shift(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
+    """``out[y, x] = a[y + dy, x + dx]`` (``fill`` outside the image)."""
+    h, w = a.shape
+    out = np.full_like(a, fill)
+    ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
+    xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
+    out[yd, xd] = a[ys, xs]
+    return out
+
+
+def depth_components(depth_mm: np.ndarray, valid: np.ndarray, jump_mm: float) -> tuple[int, np.ndarray]:
+    """Depth-aware 8-connected components of ``valid`` pixels of ``depth_mm``.
+
+    Two neighbouring pixels belong to the same component only through chains
+    of neighbours whose depths differ by less than ``jump_mm``. ``depth_mm``
+    (H, W) any numeric dtype, mm; ``valid`` (H, W) bool. Returns ``(n, labels
+    (H, W) int32)``, label 0 = not valid, components 1 .. n - 1.
+    """
+    d = depth_mm.astype(np.float32)
+    valid = np.asarray(valid, dtype=bool)
+    far = np.zeros(valid.shape, dtype=bool)  # behind a valid neighbour by more than the jump
+    for dy, dx in _OFFSETS:
+        nd = _shift(d, dy, dx, np.float32(0))
+        nv = _shift(valid, dy, dx, False)
+        far |= nv & (d - nd > jump_mm)
+    core = valid & ~far
+    n, labels = cv2.connectedComponents(core.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    # The pixels taken out join a neighbouring component on their own side of the jump.
+    rest = valid & far
+    if rest.any():
+        best = np.full(d.shape, np.inf, dtype=np.float32)
+        joined = np.zeros_like(labels)
+        for dy, dx in _OFFSETS:
+            nl = _shift(labels, dy, dx, 0)
+            diff = np.abs(d - _shift(d, dy, dx, np.float32(0)))
+            take = rest & (nl > 0) & (diff < jump_mm) & (diff < best)
+            joined[take] = nl[take]
+            best[take] = diff[take]
+        labels = np.where(rest, joined, labels)
+    return n, labels
+
+
+# --------------------------------------------------------------------------------------------
+# The wrist from the width profile
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class WristCut:
+    """Where a blob was cut: ``point_m`` (2,) in-plane camera (x, y) of the cut's centre, metres;
+    ``direction`` (2,) unit vector from the cut towards the hand; ``length_m`` the blob's
+    length along its axis before the cut; ``cut`` whether anything was removed."""
+
+    point_m: np.ndarray
+    direction: np.ndarray
+    length_m: float
+    cut: bool
+
+
+def wrist_cut(xy_m: np.ndarray, z_m: np.ndarray, *, bin_m: float, max_hand_length_m: float,
+              min_hand_length_m: float, wrist_ratio: float, at_border: np.ndarray | None = None
+              ) -> tuple[np.ndarray, WristCut | None]:
+    """Which points of a blob are the hand: the arm cut at the wrist from the width profile.
+
+    ``xy_m`` (n, 2) in-plane camera coordinates (x, y) of the blob's points in
+    metres, ``z_m`` (n,) their depths. The principal axis of ``xy_m`` orders
+    the points; the width profile is the blob's width (metres) in ``bin_m``
+    slices along it. The hand end is the end that does not leave the image
+    (``at_border`` (n,) bool marks points on the image border: the arm leaves
+    the picture, the hand seldom does) or, when both or neither do, the end
+    nearer the camera (the arm goes back towards the elbow and the body); from it, the palm is the widest
+    slice within ``max_hand_length_m``, and the wrist the narrowest slice
+    between the palm and ``max_hand_length_m`` that is at least
+    ``min_hand_length_m`` from the end and narrower than ``wrist_ratio``
+    times the palm (else the cut is at ``max_hand_length_m``). A blob no
+    longer than ``max_hand_length_m`` is kept whole. Returns ``(keep (n,)
+    bool, WristCut or None when n < 10)``.
+    """
+    n = len(xy_m)
+    keep = np.ones(n, dtype=bool)
+    if n < 10:
+        return keep, None
+    mean = xy_m.mean(axis=0)
+    centred = xy_m - mean
+    evals, evecs = np.linalg.eigh(np.cov(centred.T))
+    axis = evecs[:, -1]
+    t = centred @ axis
+    t0, t1 = float(t.min()), float(t.max())
+    length = t1 - t0
+    # The hand end: the end that stays inside the image, else the one whose last centimetres are nearer.
+    tail = min(0.04, 0.25 * length)
+    end1, end0 = t >= t1 - tail, t <= t0 + tail
+    border1 = bool(at_border[end1].any()) if at_border is not None else False
+    border0 = bool(at_border[end0].any()) if at_border is not None else False
+    if border1 != border0:
+        flip = border1
+    else:
+        flip = np.median(z_m[end1]) > np.median(z_m[end0])
+    if flip:
+        axis, t, t0, t1 = -axis, -t, -t1, -t0
+    # now the hand is at t1; distance from the hand end:
+    s = t1 - t
+    if length <= max_hand_length_m:
+        return keep, WristCut(mean + axis * (t1 - length), axis, length, False)
+    nbins = int(np.ceil(min(length, 1.5 * max_hand_length_m) / bin_m)) + 1
+    b = np.minimum((s / bin_m).astype(np.int64), nbins - 1)
+    inside = s < nbins * bin_m
+    # width of a slice = its extent across the axis (max - min of the perpendicular coordinate)
+    perp = centred @ np.array([-axis[1], axis[0]])
+    lo = np.full(nbins, np.inf)
+    hi = np.full(nbins, -np.inf)
+    np.minimum.at(lo, b[inside], perp[inside])
+    np.maximum.at(hi, b[inside], perp[inside])
+    width = np.where(np.isfinite(lo), hi - lo, 0.0)
+    width = np.convolve(width, np.ones(3) / 3.0, mode="same")  # 3-slice smoothing against ragged edges
+    centres = (np.arange(nbins) + 0.5) * bin_m
+    in_hand = centres <= max_hand_length_m
+    palm = int(np.argmax(np.where(in_hand, width, -1.0)))
+    window = np.flatnonzero(in_hand & (np.arange(nbins) > palm) & (centres >= min_hand_length_m))
+    cut_s = max_hand_length_m
+    if len(window):
+        k = window[np.argmin(width[window])]
+        if width[k] < wrist_ratio * width[palm]:
+            cut_s = float(centres[k])
+    keep = s <= cut_s
+    return keep, WristCut(mean + axis * (t1 - cut_s), axis, length, True)
+
+
+# --------------------------------------------------------------------------------------------
+# The candidate
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class HandCandidate:
+    """The depth-first hand candidate of one frame.
+
+    ``mask`` (H, W) bool the hand's pixels (arm cut off), or all False;
+    ``found``; ``centre_m`` (3,) per-coordinate median of its points (camera
+    frame, metres) or None; ``range_m`` (near, far) the working range derived
+    from it (inside the configured range); ``blob`` (H, W) bool the whole
+    depth blob it came from (before the depth extent and wrist cut);
+    ``wrist`` the :class:`WristCut` or None; ``area_m2``, ``length_m`` of the
+    kept hand; ``blobs`` how many depth blobs were large enough to look at;
+    ``reason`` why none was found ("" when one was).
+    """
+
+    mask: np.ndarray
+    found: bool
+    centre_m: np.ndarray | None = None
+    range_m: tuple[float, float] | None = None
+    blob: np.ndarray | None = None
+    wrist: WristCut | None = None
+    area_m2: float = 0.0
+    length_m: float = 0.0
+    blobs: int = 0
+    reason: str = ""
+    details: list = field(default_factory=list)
+
+
+def _pixel_area_m2(z_m: np.ndarray, intrinsics) -> np.ndarray:
+    """Area (m^2) a pixel covers on a fronto-parallel surface at depth ``z_m``."""
+    return z_m * z_m / (intrinsics.fx * intrinsics.fy)
+
+
+def _assess(ys, xs, z, label, intrinsics, cfg, shape) -> dict:
+    """One piece of a depth blob (pixels ``ys``, ``xs`` at depths ``z`` metres): cut at the wrist, measured."""
+    h, w = shape
+    near = float(np.percentile(z, 2.0))
+    pts = intrinsics.backproject(xs, ys, z)
+    border = (xs <= 1) | (ys <= 1) | (xs >= w - 2) | (ys >= h - 2)
+    keep, cut = wrist_cut(pts[:, :2], z, bin_m=cfg.profile_bin_m, max_hand_length_m=cfg.max_hand_length_m,
+                          min_hand_length_m=cfg.min_hand_length_m, wrist_ratio=cfg.wrist_ratio, at_border=border)
+    ys, xs, z, pts = ys[keep], xs[keep], z[keep], pts[keep]
+    a = float(_pixel_area_m2(z, intrinsics).sum())
+    span = pts[:, :2].max(axis=0) - pts[:, :2].min(axis=0) if len(pts) else np.zeros(2)
+    length = float(np.hypot(*span))
+    ok = bool(len(z) >= 20 and cfg.min_area_m2 <= a <= cfg.max_area_m2 and length <= cfg.max_extent_m)
+    centre = np.median(pts, axis=0) if len(pts) else None
+    return dict(label=label, ys=ys, xs=xs, z=z, centre=centre, area=a, length=length, ok=ok, near=near, cut=cut)
+
+
+def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, float],
+                   previous_centre_m: np.ndarray | None = None) -> HandCandidate:
+    """The hand in ``depth_mm`` (H, W) mm from depth alone (see the module doc).
+
+    ``cfg`` a :class:`~handtrack_cli.config.HandCandidateConfig`; ``range_m``
+    (near, far) the configured working range, metres (the bound);
+    ``previous_centre_m`` (3,) the previous hand centre (camera frame, metres)
+    or None.
+    """
+    h, w = depth_mm.shape
+    none = np.zeros((h, w), dtype=bool)
+    lo_mm, hi_mm = 1000.0 * range_m[0], 1000.0 * range_m[1]
+    d = depth_mm.astype(np.float32)
+    valid = (d >= lo_mm) & (d <= hi_mm)
+    if not valid.any():
+        return HandCandidate(none, False, reason="no depth in the working range")
+    n, labels = depth_components(d, valid, 1000.0 * cfg.jump_m)
+    counts = np.bincount(labels.ravel(), minlength=n)
+    counts[0] = 0
+    # Physical area of every blob, and its near depth (a low percentile, robust to flying pixels).
+    z_all = d * 0.001
+    area = np.bincount(labels.ravel(), weights=_pixel_area_m2(z_all, intrinsics).ravel(), minlength=n)
+    area[0] = 0
+    big = np.flatnonzero((area >= cfg.min_area_m2) & (counts >= 20))
+    if len(big) == 0:
+        return HandCandidate(none, False, reason="no depth blob of a hand's size in the working range")
+    mean_z = np.bincount(labels.ravel(), weights=z_all.ravel(), minlength=n)[big] / counts[big]
+    big = big[np.argsort(mean_z)][: cfg.max_blobs]
+    prev = None if previous_centre_m is None else np.asarray(previous_centre_m, dtype=np.float64).reshape(3)
+
+    found = []
+    for k in big:  # a handful of blobs, not pixels
+        ys, xs = np.nonzero(labels == k)
+        z = z_all[ys, xs]
+        near = float(np.percentile(z, 2.0))
+        sel = z <= near + cfg.depth_extent_m
+        # The part near the blob's front may fall apart (a hand touching the chest): each piece on its own.
+        y0, x0 = ys.min(), xs.min()
+        crop = np.zeros((ys.max() - y0 + 1, xs.max() - x0 + 1), dtype=np.float32)
+        crop[ys[sel] - y0, xs[sel] - x0] = d[ys[sel], xs[sel]]
+        m, pieces = depth_components(crop, crop > 0, 1000.0 * cfg.jump_m)
+        piece = pieces[ys - y0, xs - x0]
+        for j in range(1, m):
+            pick = piece == j
+            if int(pick.sum()) < 20 or float(_pixel_area_m2(z[pick], intrinsics).sum()) < cfg.min_area_m2:
+                continue
+            found.append(_assess(ys[pick], xs[pick], z[pick], int(k), intrinsics, cfg, (h, w)))
+    details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near")} for f in found]
+    good = [f for f in found if f["ok"]]
+    if not good:
+        return HandCandidate(none, False, blobs=len(big), details=details,
+                             reason="no hand-sized depth blob (area or length out of bounds)")
+    good.sort(key=lambda f: f["near"])
+    chosen = good[0]  # the nearest
+    if prev is not None:
+        dist = [float(np.linalg.norm(f["centre"] - prev)) for f in good]
+        i = int(np.argmin(dist))
+        if dist[i] <= cfg.track_gate_m:
+            chosen = good[i]
+    mask = none.copy()
+    mask[chosen["ys"], chosen["xs"]] = True
+    # Finger pixels the wrist cut's straight line or the depth cap left outside stay out; the holes
+    # inside the silhouette (sensor dropouts) are not the hand's business here.
+    z = chosen["z"]
+    near = max(range_m[0], float(np.percentile(z, 1.0)) - cfg.range_margin_m)
+    far = min(range_m[1], float(np.percentile(z, 99.0)) + cfg.range_margin_m)
+    return HandCandidate(mask, True, chosen["centre"], (near, far), labels == chosen["label"], chosen["cut"],
+                         chosen["area"], chosen["length"], len(big), details=details)
