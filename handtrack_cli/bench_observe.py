@@ -1,0 +1,179 @@
+"""The observation benchmark (issue 15): hand-mask IoU against the true hand mask, and tracking error.
+
+On the accuracy suite's synthetic sequences (hand, forearm with sleeve,
+skin-coloured face, torso, wall; Kinect v1 noise), per sequence:
+
+* **mask IoU** of S_O against the true hand mask (the hand model alone
+  rendered in the ground-truth pose; pixels where the observed depth is
+  more than 3 cm in front of it, i.e. hidden, are left out), for the
+  thesis's isolation (2D skin blobs, ``segment.isolation = "skin"``, no
+  adaptation: the code before issue 15) and the depth-first one, with
+  colour, with a colour cast (gains 0.7 / 1.0 / 1.4 on R G B, half the
+  brightness) and with depth only;
+* **tracking error** (mean 21-keypoint error, mm) at a budget, before and
+  after, and after on the depth-only copy of the sequence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .config import Config
+
+CAST_GAINS = (0.7, 1.0, 1.4)
+CAST_BRIGHTNESS = 0.5
+
+
+def colour_cast(rgb: np.ndarray, gains=CAST_GAINS, brightness: float = CAST_BRIGHTNESS) -> np.ndarray:
+    """(H, W, 3) uint8 RGB with per-channel ``gains`` and ``brightness`` applied (clipped)."""
+    out = rgb.astype(np.float32) * (np.asarray(gains, np.float32) * np.float32(brightness))
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def before_config(cfg: Config) -> Config:
+    """The configuration that reproduces the isolation before issue 15 (2D skin blobs, fixed skin)."""
+    return cfg.override({"segment.isolation": "skin", "adapt.enabled": False})
+
+
+def true_hand_masks(session, hand_scale: float, backend: str = "osmesa") -> np.ndarray:
+    """(N, H, W) bool: the hand model alone in each frame's ground-truth pose, visible pixels."""
+    from .io import read_ground_truth
+    from .model import HandModel
+    from .render import DepthRenderer
+    from .config import HandConfig
+
+    gt = read_ground_truth(session.ground_truth_path)
+    if gt.poses is None:
+        raise ValueError(f"{session.ground_truth_path}: no poses (not a synthetic session)")
+    model = HandModel.from_config(HandConfig(hand_scale=hand_scale))
+    w, h = session.size
+    r = DepthRenderer(model, w, h, session.intrinsics, backend=backend)
+    try:
+        masks = []
+        transforms = model.forward(gt.poses.astype(np.float64)).primitive_transforms.astype(np.float32)
+        for i in range(len(gt.frame_index)):
+            z = r.render_full(transforms[i])
+            d = session.read(int(gt.frame_index[i])).depth.astype(np.float32) * 0.001
+            hidden = (d > 0) & (d < z - 0.03)
+            masks.append((z > 0) & ~hidden)
+    finally:
+        r.close()
+    return np.stack(masks)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max(int((a | b).sum()), 1))
+
+
+def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str) -> list[float]:
+    """Per-frame IoU of S_O against ``truth`` (N, H, W) for one ``variant``: 'colour', 'cast' or 'depth'."""
+    from .observe import Segmenter, SkinModel
+
+    seg = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment, cfg.candidate, cfg.adapt)
+    previous, out = None, []
+    for i, frame in enumerate(session.frames()):
+        if variant == "cast":
+            frame = dataclasses.replace(frame, rgb=colour_cast(frame.rgb))
+        elif variant == "depth":
+            frame = dataclasses.replace(frame, rgb=None)
+        obs = seg.observe(frame, session.intrinsics, previous)
+        previous = obs.centroid_m if obs.hand_found else None
+        out.append(_iou(obs.mask, truth[i]))
+    return out
+
+
+def depth_only_copy(src: Path, dst: Path) -> Path:
+    """A depth-only session (formats.md 1, ``streams = ["depth"]``) of ``src``'s depth and ground truth."""
+    src, dst = Path(src), Path(dst)
+    if (dst / "session.json").exists():
+        return dst
+    dst.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(src / "depth", dst / "depth", dirs_exist_ok=True)
+    if (src / "ground_truth.h5").exists():
+        shutil.copy2(src / "ground_truth.h5", dst / "ground_truth.h5")
+    meta = json.loads((src / "session.json").read_text())
+    meta["streams"] = ["depth"]
+    meta["notes"] = f"depth-only copy of {src}: " + meta.get("notes", "")
+    (dst / "session.json").write_text(json.dumps(meta, indent=1))
+    return dst
+
+
+def observation_suite(root: Path, suite=None, frames: int = 40, budget: str = "default", base: Config | None = None,
+                      workers: int = 2, track: bool = True, progress=None) -> dict:
+    """Mask IoU (before / after, colour / cast / depth) and tracking error before / after per sequence."""
+    from .benchmarks import SUITE, _budget_config, make_sequence, track_and_score
+    from .io import Session
+    from .render import machine_description
+
+    base = base or Config()
+    suite = suite or SUITE
+    rows = []
+    for motion, seed, scale in progress(suite) if progress else suite:
+        path = make_sequence(root, motion, seed, scale, frames)
+        s = Session(path)
+        truth = true_hand_masks(s, scale, base.render.backend)
+        row = {"motion": motion, "seed": seed, "hand_scale": scale, "frames": len(s)}
+        cfg_before, cfg_after = before_config(base), base
+        for name, cfg, variant in (("before_colour", cfg_before, "colour"), ("before_cast", cfg_before, "cast"),
+                                   ("after_colour", cfg_after, "colour"), ("after_cast", cfg_after, "cast"),
+                                   ("after_depth", cfg_after, "depth")):
+            row[f"iou_{name}"] = float(np.mean(mask_ious(s, truth, cfg, variant)))
+        if track:
+            for name, cfg, session_dir in (
+                    ("before", cfg_before, path), ("after", cfg_after, path),
+                    ("after_depth", cfg_after, depth_only_copy(path, path.parent / (path.name + "-depth")))):
+                run = track_and_score(session_dir, _budget_config(cfg, budget, workers, scale), motion, seed, scale,
+                                      budget)
+                row[f"error_{name}_mm"] = run.mean_mm
+                row[f"fps_{name}"] = run.fps
+        rows.append(row)
+    return {"machine": machine_description(), "frames": frames, "budget": budget, "rows": rows}
+
+
+def _f(v, nd=3):
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def observation_markdown(result: dict) -> str:
+    """The Markdown section of :func:`observation_suite`'s result."""
+    from .benchmarks import _budget_label
+
+    m = result["machine"]
+    rows = result["rows"]
+    track = "error_before_mm" in rows[0] if rows else False
+    lines = [
+        f"Machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, shared with other agents' jobs while this ran "
+        f"(loaded: timings are not comparable with the other sections). {len(rows)} synthetic sequences of "
+        f"{result['frames']} frames (640x480, Kinect v1 noise, forearm with sleeve, skin-coloured face and torso "
+        f"behind). IoU of S_O against the true hand mask (the hand model alone in the ground-truth pose), mean "
+        f"over the frames. *Before*: 2D skin blobs with the fixed table B.1 (c) model (`segment.isolation = "
+        f"\"skin\"`, `adapt.enabled = false`, the code before issue 15). *After*: the depth-first candidate "
+        f"refined by adapted skin (the defaults). *Cast*: gains 0.7 / 1.0 / 1.4 on R G B at half brightness. "
+        f"*Depth*: the same frames with no colour.",
+        "",
+        "| motion | seed | IoU before | IoU before, cast | IoU after | IoU after, cast | IoU after, depth only |"
+        + (f" error before (mm, {_budget_label(result['budget'])}) | error after | error after, depth only |"
+           if track else ""),
+        "|---|---|---|---|---|---|---|" + ("---|---|---|" if track else ""),
+    ]
+    for r in rows:
+        line = (f"| {r['motion']} | {r['seed']} | {_f(r['iou_before_colour'])} | {_f(r['iou_before_cast'])} | "
+                f"{_f(r['iou_after_colour'])} | {_f(r['iou_after_cast'])} | {_f(r['iou_after_depth'])} |")
+        if track:
+            line += (f" {_f(r['error_before_mm'], 1)} | {_f(r['error_after_mm'], 1)} | "
+                     f"{_f(r['error_after_depth_mm'], 1)} |")
+        lines.append(line)
+    mean = lambda k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))  # noqa: E731
+    line = (f"| **all** | | **{mean('iou_before_colour'):.3f}** | **{mean('iou_before_cast'):.3f}** | "
+            f"**{mean('iou_after_colour'):.3f}** | **{mean('iou_after_cast'):.3f}** | "
+            f"**{mean('iou_after_depth'):.3f}** |")
+    if track:
+        line += (f" **{mean('error_before_mm'):.1f}** | **{mean('error_after_mm'):.1f}** | "
+                 f"**{mean('error_after_depth_mm'):.1f}** |")
+    lines.append(line)
+    return "\n".join(lines)
