@@ -218,6 +218,50 @@ def _assess(ys, xs, z, label, intrinsics, cfg, shape) -> dict:
     return dict(label=label, ys=ys, xs=xs, z=z, centre=centre, area=a, length=length, ok=ok, near=near, cut=cut)
 
 
+def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, intrinsics, cfg) -> np.ndarray:
+    """The chosen piece plus the parts of the same hand that depth jumps split off it.
+
+    Curled fingers in front of the palm, or a finger across a row of missing
+    depth, form pieces of their own too small to be a hand. Pixels join when
+    their depth is within [near - ``regrow_margin_m``, far + ``regrow_margin_m``]
+    of the piece, they lie on the hand's side of the wrist cut and within
+    ``regrow_radius_m`` (in the image plane) of the piece's centre, and they
+    connect to the piece across gaps of at most ``regrow_gap_px`` pixels.
+    """
+    z = chosen["z"]
+    lo = 1000.0 * (float(np.percentile(z, 1.0)) - cfg.regrow_margin_m)
+    hi = 1000.0 * (float(np.percentile(z, 99.0)) + cfg.regrow_margin_m)
+    centre = chosen["centre"]
+    h, w = mask.shape
+    zc = float(centre[2])
+    r_px = cfg.regrow_radius_m * intrinsics.fx / zc
+    uc, vc = intrinsics.project(centre)
+    x0, x1 = max(0, int(uc - r_px)), min(w, int(uc + r_px) + 2)
+    y0, y1 = max(0, int(vc - r_px)), min(h, int(vc + r_px) + 2)
+    if x0 >= x1 or y0 >= y1:
+        return mask
+    box = (slice(y0, y1), slice(x0, x1))
+    db = d[box]
+    vv, uu = np.mgrid[y0:y1, x0:x1]
+    zz = db * 0.001
+    xy = np.stack([(uu - intrinsics.cx) * zz / intrinsics.fx, (vv - intrinsics.cy) * zz / intrinsics.fy], axis=-1)
+    near = valid[box] & (db >= lo) & (db <= hi) & (np.hypot(*(xy - centre[:2]).transpose(2, 0, 1)) <= cfg.regrow_radius_m)
+    cut = chosen["cut"]
+    if cut is not None and cut.cut:
+        near &= ((xy - cut.point_m) @ cut.direction) >= 0
+    seed = mask[box]
+    near |= seed
+    g = 2 * cfg.regrow_gap_px + 1
+    bridged = cv2.dilate(near.view(np.uint8), np.ones((g, g), np.uint8)) if cfg.regrow_gap_px > 0 else near.view(np.uint8)
+    n, lab = cv2.connectedComponents(bridged, connectivity=8, ltype=cv2.CV_32S)
+    keep = np.zeros(n, dtype=bool)
+    keep[lab[seed]] = True
+    keep[0] = False
+    out = mask.copy()
+    out[box] = keep[lab] & near
+    return out
+
+
 def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, float],
                    previous_centre_m: np.ndarray | None = None) -> HandCandidate:
     """The hand in ``depth_mm`` (H, W) mm from depth alone (see the module doc).
@@ -279,10 +323,21 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
             chosen = good[i]
     mask = none.copy()
     mask[chosen["ys"], chosen["xs"]] = True
-    # Finger pixels the wrist cut's straight line or the depth cap left outside stay out; the holes
-    # inside the silhouette (sensor dropouts) are not the hand's business here.
+    mask = _regrow(mask, chosen, d, valid, intrinsics, cfg)
+    if cfg.fill_holes_px > 0:
+        # pixels with no depth (edge dropouts, shadows) inside the silhouette are the hand's too
+        k = 2 * cfg.fill_holes_px + 1
+        closed = cv2.morphologyEx(mask.view(np.uint8), cv2.MORPH_CLOSE,
+                                  cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))).view(bool)
+        filled = mask | (closed & (d == 0))
+    else:
+        filled = mask
+    vs, us = np.nonzero(mask)
+    chosen["z"] = z_all[vs, us]
+    chosen["area"] = float(_pixel_area_m2(chosen["z"], intrinsics).sum())
+    chosen["centre"] = np.median(intrinsics.backproject(us, vs, chosen["z"]), axis=0)
     z = chosen["z"]
     near = max(range_m[0], float(np.percentile(z, 1.0)) - cfg.range_margin_m)
     far = min(range_m[1], float(np.percentile(z, 99.0)) + cfg.range_margin_m)
-    return HandCandidate(mask, True, chosen["centre"], (near, far), labels == chosen["label"], chosen["cut"],
+    return HandCandidate(filled, True, chosen["centre"], (near, far), labels == chosen["label"], chosen["cut"],
                          chosen["area"], chosen["length"], len(big), details=details)

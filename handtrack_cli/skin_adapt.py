@@ -20,12 +20,17 @@ hand and blended with what came before:
   P_w``): the session's first and second moments move towards the frame's
   by ``rate`` (a running mean over the first ``1 / rate`` frames, so the
   first frame already counts fully).
-* **Blended with the prior**: the model used is the moment-matched mixture
-  of the prior (weight ``prior_weight``) and the session's estimate, its
-  covariance scaled by ``covariance_scale`` (a hand's own colour spread is
-  far tighter than the web-photo prior's; the thresholds' 0.40 / 0.65
-  probabilities would otherwise leave a third of the hand non-skin) and
-  floored at ``min_std`` per channel.
+* **The adapted model**: the session's mean and covariance, the covariance
+  scaled by ``covariance_scale`` (a hand's own colour spread is far tighter
+  than the web-photo prior's; the thresholds' 0.40 / 0.65 probabilities
+  would otherwise leave a third of the hand non-skin) and floored at
+  ``min_std`` per channel, with the prior's thresholds.
+* **Blended with the prior** (:meth:`AdaptiveSkin.classify`): a pixel's
+  class is the stronger of the prior's and the adapted model's, so the
+  session's colours are added to what the prior knows (under a strong cast
+  the prior marks nothing and the adapted model decides; in plain light the
+  prior's wide ellipse keeps the hand's shaded rims). Depth, not colour,
+  keeps a face or a wooden table out of the hand (:mod:`segment`).
 
 Arrays in, arrays out: ``rgb`` (H, W, 3) uint8 RGB, masks (H, W) bool; U, V
 in 8-bit units (formats.md 4).
@@ -68,7 +73,8 @@ class AdaptiveSkin:
 
     ``prior``: the :class:`~handtrack_cli.skin.SkinModel` to start from and
     blend with; ``cfg``: a :class:`~handtrack_cli.config.AdaptiveSkinConfig`.
-    :attr:`model` is the model to classify the next frame with.
+    :attr:`model` is the adapted model (the prior before any update);
+    :meth:`classify` blends it with the prior.
     """
 
     def __init__(self, prior: SkinModel, cfg):
@@ -105,18 +111,21 @@ class AdaptiveSkin:
             self._m1 = (1 - rate) * self._m1 + rate * m1
             self._m2 = (1 - rate) * self._m2 + rate * m2
         self.updates += 1
-        self.model = self._blend()
+        self.model = self._adapted()
         return True
 
-    def _blend(self) -> SkinModel:
+    def _adapted(self) -> SkinModel:
         cfg = self.cfg
-        s_mean = self._m1
-        s_cov = (self._m2 - np.outer(s_mean, s_mean)) * cfg.covariance_scale
-        s_cov = 0.5 * (s_cov + s_cov.T) + np.eye(2) * cfg.min_std ** 2
-        w = cfg.prior_weight
-        p_mean, p_cov = self.prior.mean, self.prior.covariance
-        mean = w * p_mean + (1 - w) * s_mean
-        second = w * (p_cov + np.outer(p_mean, p_mean)) + (1 - w) * (s_cov + np.outer(s_mean, s_mean))
-        cov = second - np.outer(mean, mean)
-        return replace(self.prior, mean=mean, covariance=0.5 * (cov + cov.T), samples=0,
-                       source=f"adapted from {self.updates} frames (prior weight {w:g})")
+        mean = self._m1
+        cov = (self._m2 - np.outer(mean, mean)) * cfg.covariance_scale
+        cov = 0.5 * (cov + cov.T) + np.eye(2) * cfg.min_std ** 2
+        return replace(self.prior, mean=mean, covariance=cov, samples=0, datasets=[], evaluation={},
+                       source=f"adapted to this session from {self.updates} frames")
+
+    def classify(self, rgb: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 classes of ``rgb`` (H, W, 3) uint8: the stronger of the prior's and the adapted
+        model's class per pixel (the prior's alone before any update)."""
+        prior = self.prior.classify(rgb)
+        if self.model is self.prior:
+            return prior
+        return np.maximum(prior, self.model.classify(rgb))
