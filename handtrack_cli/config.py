@@ -25,6 +25,10 @@ def _doc(text: str, **kw):
     return field(metadata={"doc": text}, **kw)
 
 
+#: ``segment.isolation`` choices.
+ISOLATIONS = ("depth+skin", "depth", "skin")
+
+
 @dataclass(frozen=True)
 class SkinConfig:
     """Skin colour classifier (thesis 3.2.1, appendix B)."""
@@ -44,9 +48,74 @@ class SegmentConfig:
                               "blob's skin pixels, so the silhouette term does not reward a fatter hand", default=False)
     min_blob_pixels: int = _doc("skin components smaller than this are dropped (tau_B)", default=400)
     blob_choice: str = _doc("'nearest' to the previous hand (reference) or 'largest' (thesis)", default="nearest")
-    depth_min_m: float = _doc("tracking range near limit z_Tmin, metres (appendix B)", default=0.4)
-    depth_max_m: float = _doc("tracking range far limit z_Tmax, metres (appendix B)", default=0.9)
+    depth_min_m: float = _doc("tracking range near limit z_Tmin, metres (appendix B); with depth-first isolation "
+                              "the bound of the working range found per frame (egocentric: 0.25)", default=0.4)
+    depth_max_m: float = _doc("tracking range far limit z_Tmax, metres (appendix B); the working range's far bound "
+                              "(egocentric: 0.45)", default=0.9)
     hand_radius_m: float = _doc("observed depth kept within this distance of the previous hand centre", default=0.25)
+    isolation: str = _doc("'depth+skin': the depth-first hand candidate refined by (adapted) skin; 'depth': the "
+                          "candidate alone (also used for depth-only sessions); 'skin': 2D skin blobs (thesis 3.2.3)",
+                          default="depth+skin")
+    min_skin_fraction: float = _doc("with 'depth+skin': when skin covers less than this fraction of the depth "
+                                    "candidate, the colour is not trusted on that frame and S_O is the candidate",
+                                    default=0.4)
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """The depth-first hand candidate (observe.hand_candidate, beyond the thesis; issue 15)."""
+
+    jump_m: float = _doc("neighbouring pixels whose depths differ by this much or more are not connected, metres",
+                         default=0.03)
+    min_area_m2: float = _doc("smallest hand: area of the candidate at its depth, m^2 (a fist edge-on)",
+                              default=0.004)
+    max_area_m2: float = _doc("largest hand: area of the candidate at its depth after the wrist cut, m^2",
+                              default=0.025)
+    max_extent_m: float = _doc("largest hand: diagonal of the candidate's box in the image plane, metres",
+                               default=0.30)
+    max_blobs: int = _doc("the nearest this many depth blobs are examined", default=6)
+    depth_extent_m: float = _doc("of a blob, the part within this depth behind its near end is the hand's "
+                                 "(the arm goes back towards the body), metres", default=0.15)
+    profile_bin_m: float = _doc("slice length of the width profile along the blob's principal axis, metres",
+                                default=0.005)
+    max_hand_length_m: float = _doc("wrist to fingertip at most, metres: a longer blob is cut at the wrist",
+                                    default=0.21)
+    min_hand_length_m: float = _doc("the wrist is at least this far from the hand end, metres (a fist)",
+                                    default=0.06)
+    wrist_ratio: float = _doc("the wrist is the narrowest slice between the palm and max_hand_length_m when it is "
+                              "narrower than this fraction of the palm's width (else the cut is at "
+                              "max_hand_length_m)", default=0.9)
+    track_gate_m: float = _doc("when tracking, the hand-sized candidate nearest the previous hand centre is chosen "
+                               "if within this distance, metres (else the nearest to the camera)", default=0.15)
+    range_margin_m: float = _doc("the working range is the candidate's depth span widened by this, metres",
+                                 default=0.03)
+    regrow_margin_m: float = _doc("pieces of the hand split off by depth jumps (curled fingers) rejoin within "
+                                  "this depth of the candidate's span, metres", default=0.03)
+    regrow_radius_m: float = _doc("... and within this distance of its centre in the image plane, metres",
+                                  default=0.15)
+    regrow_gap_px: int = _doc("... across gaps of missing depth of at most this many pixels", default=2)
+    fill_holes_px: int = _doc("pixels with no depth inside the candidate's silhouette (closing of this radius, "
+                              "pixels) belong to it; 0 = none", default=3)
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """Skin colour adapted per session from the depth candidate (Argyros & Lourakis 2004; issue 15)."""
+
+    enabled: bool = _doc("adapt the skin model to each session (with colour and 'depth+skin' isolation)",
+                         default=True)
+    rate: float = _doc("gamma of the online update: the session's colour moments move this fraction towards "
+                       "each frame's (a running mean over the first 1/rate frames)", default=0.3)
+    covariance_scale: float = _doc("the adapted covariance is the hand's colour covariance times this (so the "
+                                   "0.40 / 0.65 thresholds hold most of the hand)", default=4.0)
+    min_std: float = _doc("floor of the adapted standard deviation per channel, 8-bit U, V units", default=3.0)
+    trim_radius: float = _doc("a frame's colour fit keeps the pixels within this Mahalanobis radius (the sleeve "
+                              "or a shadow inside the candidate fall out)", default=2.5)
+    min_pixels: int = _doc("a frame adapts the model only with at least this many candidate pixels", default=200)
+    min_inlier_fraction: float = _doc("... and when at least this fraction of them fit the trimmed Gaussian",
+                                      default=0.5)
+    erode_px: int = _doc("the candidate is eroded by this many pixels before its colours are used (edges mix "
+                         "hand and background)", default=2)
 
 
 @dataclass(frozen=True)
@@ -192,6 +261,8 @@ class Config:
 
     skin: SkinConfig = field(default_factory=SkinConfig)
     segment: SegmentConfig = field(default_factory=SegmentConfig)
+    candidate: CandidateConfig = field(default_factory=CandidateConfig)
+    adapt: AdaptConfig = field(default_factory=AdaptConfig)
     hand: HandConfig = field(default_factory=HandConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
@@ -267,6 +338,28 @@ def _validate(cfg: Config) -> Config:
         (0 <= cfg.segment.depth_min_m < cfg.segment.depth_max_m, "segment.depth_min_m",
          "must satisfy 0 <= depth_min_m < depth_max_m"),
         (cfg.segment.hand_radius_m > 0, "segment.hand_radius_m", "must be > 0"),
+        (cfg.segment.isolation in ISOLATIONS, "segment.isolation", f"must be one of {', '.join(ISOLATIONS)}"),
+        (0 <= cfg.segment.min_skin_fraction <= 1, "segment.min_skin_fraction", "must be in [0, 1]"),
+        (cfg.candidate.jump_m > 0, "candidate.jump_m", "must be > 0"),
+        (0 < cfg.candidate.min_area_m2 < cfg.candidate.max_area_m2, "candidate.min_area_m2",
+         "must satisfy 0 < min_area_m2 < max_area_m2"),
+        (cfg.candidate.max_extent_m > 0 and cfg.candidate.depth_extent_m > 0, "candidate.max_extent_m",
+         "extents must be > 0"),
+        (cfg.candidate.max_blobs >= 1, "candidate.max_blobs", "must be >= 1"),
+        (cfg.candidate.profile_bin_m > 0, "candidate.profile_bin_m", "must be > 0"),
+        (0 < cfg.candidate.min_hand_length_m < cfg.candidate.max_hand_length_m, "candidate.min_hand_length_m",
+         "must satisfy 0 < min_hand_length_m < max_hand_length_m"),
+        (0 < cfg.candidate.wrist_ratio <= 1, "candidate.wrist_ratio", "must be in (0, 1]"),
+        (cfg.candidate.track_gate_m >= 0 and cfg.candidate.range_margin_m >= 0
+         and cfg.candidate.regrow_margin_m >= 0 and cfg.candidate.regrow_radius_m >= 0, "candidate.track_gate_m",
+         "distances must be >= 0"),
+        (cfg.candidate.regrow_gap_px >= 0 and cfg.candidate.fill_holes_px >= 0, "candidate.regrow_gap_px",
+         "pixel counts must be >= 0"),
+        (0 < cfg.adapt.rate <= 1, "adapt.rate", "must be in (0, 1]"),
+        (cfg.adapt.covariance_scale > 0 and cfg.adapt.min_std > 0 and cfg.adapt.trim_radius > 0, "adapt.covariance_scale",
+         "scale, min_std and trim_radius must be > 0"),
+        (cfg.adapt.min_pixels >= 3 and 0 <= cfg.adapt.min_inlier_fraction <= 1 and cfg.adapt.erode_px >= 0,
+         "adapt.min_pixels", "min_pixels >= 3, min_inlier_fraction in [0, 1], erode_px >= 0"),
         (cfg.hand.hand_scale > 0, "hand.hand_scale", "must be > 0"),
         (cfg.hand.handedness in ("right", "left", "auto"), "hand.handedness", "must be 'right', 'left' or 'auto'"),
         (min(cfg.hand.thumb_scale, cfg.hand.index_scale, cfg.hand.middle_scale, cfg.hand.ring_scale,

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from handtrack_cli.cli import main
-from handtrack_cli.io import KEYPOINT_NAMES, Session, read_ground_truth
-from handtrack_cli.io.importers.uvd import LAYOUTS
+from handtrack_cli.io import Session, read_ground_truth
+from handtrack_cli.pose import KEYPOINT_NAMES
+from handtrack_cli.io.importers import LAYOUTS
 
 from conftest import check_format
 

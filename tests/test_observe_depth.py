@@ -182,7 +182,7 @@ def test_sr305_real_depth_frames_hand_found_arm_and_body_excluded():
 
 def _depth_only_copy(src: Path, out: Path) -> None:
     """``src``'s depth and ground truth as a depth-only session, through ``import uvd`` (MSRA order)."""
-    from handtrack_cli.io.importers.uvd import LAYOUTS
+    from handtrack_cli.io.importers import LAYOUTS
     from handtrack_cli.pose import KEYPOINT_NAMES
 
     s = Session(src)

@@ -317,7 +317,7 @@ class OverlayComposer:
         self.renderer = ShadedRenderer(self.width, self.height, intrinsics, backend=cfg.render.backend,
                                        z_near=cfg.render.z_near_m, z_far=cfg.render.z_far_m,
                                        egl_device=cfg.render.egl_device)
-        self.segmenter = Segmenter(skin_model, cfg.segment)
+        self.segmenter = Segmenter.from_config(cfg, skin_model)
         # the energy map compares D_O with the depth the objective sees: the tracker's own depth renderer
         self.depth_renderer = None
         if options.energy:

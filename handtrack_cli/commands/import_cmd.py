@@ -65,4 +65,35 @@ def import_images_command(src, out, intrinsics, depth_scale, rgb_dir, depth_dir,
     echo(f"wrote {result.path}: {result.frames} frames")
 
 
+@import_group.command("uvd")
+@click.argument("depth_dir", type=click.Path(path_type=Path))
+@click.argument("labels", type=click.Path(dir_okay=False, path_type=Path))
+@_out
+@click.option("--layout", required=True, metavar="NAME",
+              help="Joint order of LABELS: msra (= cvar), icvl or nyu14 (docs/uvd-layouts.md).")
+@click.option("--intrinsics", required=True, metavar="FX,FY,CX,CY", help="Pinhole intrinsics of the depth camera.")
+@click.option("--depth-scale", type=float, default=1000.0, show_default=True,
+              help="Depth units per metre of the images (1000: mm; 8000: 0.125 mm, e.g. RealSense SR305).")
+@click.option("--label-scale", type=float, default=None,
+              help="Units per metre of the labels' d column (default: the depth scale).")
+@click.option("--background", type=int, default=None,
+              help="Depth value meaning 'no measurement' besides 0 (ICVL and MSRA write 32001).")
+@click.option("--fps", type=float, default=30.0, show_default=True, help="Frame rate of the recording.")
+@_frames
+@_overwrite
+def import_uvd_command(depth_dir, labels, out, layout, intrinsics, depth_scale, label_scale, background, fps,
+                       frames, overwrite):
+    """A folder of 16-bit depth images plus a labels file of per-frame joint u v d: a depth-only session.
+
+    LABELS holds one line per frame: 3 J numbers (u, v in pixels, d in depth
+    units) in the --layout's joint order, optionally after the image's file
+    name (else images pair with lines in natural name order). The joints
+    that are keypoints of ours go into ground_truth.h5.
+    """
+    result = IMPORTERS["uvd"](depth_dir, labels, out, layout, parse_intrinsics(intrinsics), depth_scale=depth_scale,
+                        label_scale=label_scale, background=background, fps=fps, frames=frames,
+                        overwrite=overwrite, progress=lambda it, total, desc: progress(it, total=total, desc=desc))
+    echo(f"wrote {result.path}: {result.frames} depth-only frames with ground truth")
+
+
 COMMANDS = [import_group]

@@ -23,7 +23,8 @@ def info_command(session, as_json):
         emit_json({
             "session": str(s.path), "device": s.info.device, "frame_count": len(s),
             "width": s.info.width, "height": s.info.height, "fps": s.info.fps,
-            "intrinsics": k.to_dict(), "has_ground_truth": s.ground_truth_path.exists(),
+            "intrinsics": k.to_dict(), "streams": list(s.info.streams),
+            "has_ground_truth": s.ground_truth_path.exists(),
             **dataclasses.asdict(stats),
         })
         return
@@ -32,6 +33,7 @@ def info_command(session, as_json):
     click.echo(f"device       {s.info.device}")
     click.echo(f"frames       {len(s)} ({stats.good_frames} good, {len(stats.bad_frames)} bad)")
     click.echo(f"size         {s.info.width}x{s.info.height} at {s.info.fps:g} fps")
+    click.echo(f"streams      {' + '.join(s.info.streams)}" + (" (depth only: no colour)" if s.depth_only else ""))
     click.echo(f"intrinsics   fx={k.fx:g} fy={k.fy:g} cx={k.cx:g} cy={k.cy:g}")
     click.echo(f"depth        min {fmt(stats.depth_min_mm, ' mm')}, median {fmt(stats.depth_median_mm, ' mm')}, "
                f"max {fmt(stats.depth_max_mm, ' mm')}, "

@@ -8,8 +8,9 @@ import click
 import cv2
 import numpy as np
 
+from ..config import ISOLATIONS
 from ..errors import HandtrackError
-from ..io.session import BadFrame, Session
+from ..io.session import BadFrame, Frame, Session, depth_grey
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
 from ._common import build_config, config_option, echo, progress
@@ -28,14 +29,33 @@ def write_observation(out: Path, index: int, obs: Observation) -> None:
             raise OSError(f"{path}: could not write")
 
 
-def sheet_tile(rgb: np.ndarray, obs: Observation, index: int) -> np.ndarray:
-    """One contact-sheet row (BGR): the frame with S_O outlined, the skin classes, D_O in colour."""
+#: The contact sheet's columns, left to right.
+SHEET_COLUMNS = ("frame + S_O", "depth candidate", "adapted skin", "final S_O", "D_O")
+
+
+def _label(tile: np.ndarray, text: str, row: int = 1) -> None:
+    cv2.putText(tile, text, (4, 14 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def sheet_tile(frame: Frame, obs: Observation, index: int) -> np.ndarray:
+    """One contact-sheet row (BGR), the stages of :data:`SHEET_COLUMNS`: the frame (depth in grey without
+    colour) with S_O outlined; the depth candidate over the depth (green; the working range's depth in
+    grey); the skin classes of the adapted model (black when no colour was classified); the final S_O
+    (white; red: candidate pixels that skin took out); D_O in colour."""
     h, w = obs.skin.shape
     th = max(1, round(THUMB_W * h / w))
-    frame = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    picture = cv2.cvtColor(frame.picture, cv2.COLOR_RGB2BGR)
     contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(frame, contours, -1, (0, 255, 0), max(1, w // 160))
+    cv2.drawContours(picture, contours, -1, (0, 255, 0), max(1, w // 160))
+    grey = depth_grey(frame.depth)
+    cand = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    if obs.candidate is not None:
+        cand[obs.candidate] = (0.4 * cand[obs.candidate] + (0, 150, 0)).astype(np.uint8)
     skin = cv2.cvtColor(obs.skin, cv2.COLOR_GRAY2BGR)
+    final = np.zeros((h, w, 3), np.uint8)
+    final[obs.mask] = 255
+    if obs.candidate is not None:
+        final[obs.candidate & ~obs.mask] = (0, 0, 200)
     d = obs.depth_mm
     valid = d > 0
     depth = np.zeros((h, w, 3), np.uint8)
@@ -44,10 +64,15 @@ def sheet_tile(rgb: np.ndarray, obs: Observation, index: int) -> np.ndarray:
         scaled = np.clip((d - lo) / max(hi - lo, 1.0) * 255, 0, 255).astype(np.uint8)
         depth = cv2.applyColorMap(255 - scaled, cv2.COLORMAP_JET)
         depth[~valid] = 0
-    tiles = [cv2.resize(t, (THUMB_W, th), interpolation=cv2.INTER_AREA) for t in (frame, skin, depth)]
+    tiles = [cv2.resize(t, (THUMB_W, th), interpolation=cv2.INTER_AREA)
+             for t in (picture, cand, skin, final, depth)]
     status = "hand" if obs.hand_found else obs.reason or "no hand"
-    cv2.putText(tiles[0], f"{index:06d} {status}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
-                cv2.LINE_AA)
+    _label(tiles[0], f"{index:06d} {status}")
+    for tile, name in zip(tiles[1:], SHEET_COLUMNS[1:]):
+        _label(tile, name)
+    if obs.range_m is not None:
+        _label(tiles[1], f"range {obs.range_m[0]:.2f}-{obs.range_m[1]:.2f} m", 2)
+    _label(tiles[3], f"S_O from {obs.colour}", 2)
     return np.hstack(tiles)
 
 
@@ -59,21 +84,30 @@ def sheet_tile(rgb: np.ndarray, obs: Observation, index: int) -> np.ndarray:
               help="Skin model JSON (default: the configuration's, else the packaged table B.1 c).")
 @click.option("--start", type=click.IntRange(min=0), default=0, show_default=True, help="First frame.")
 @click.option("--end", type=click.IntRange(min=0), default=None, help="Stop before this frame (default: all).")
+@click.option("--isolation", type=click.Choice(ISOLATIONS), default=None,
+              help="segment.isolation: depth candidate refined by skin (default), depth alone, or 2D skin blobs "
+                   "(needs colour).")
 @config_option
-def segment_command(session, output, skin_path, start, end, config_path):
+def segment_command(session, output, skin_path, start, end, isolation, config_path):
     """Write the observation O = (S_O, D_O) of every frame of SESSION, as the tracker sees it.
 
     Per frame: skin/NNNNNN.png (0 non-skin, 128 weak, 255 strong),
     mask/NNNNNN.png (S_O, 0/255) and depth/NNNNNN.png (D_O, uint16 mm); plus
-    contact_sheet.png. Each frame's blob choice and depth filter use the hand
-    centre observed in the previous frame (none after a frame without a hand).
+    contact_sheet.png (per row: the frame with S_O, the depth candidate, the
+    adapted skin classes, the final S_O, D_O). Each frame's blob choice and
+    depth filter use the hand centre observed in the previous frame (none
+    after a frame without a hand). A depth-only session is isolated from
+    depth alone (its skin/ PNGs are black).
     """
-    cfg = build_config(config_path, {"skin.model": str(skin_path) if skin_path else None})
+    cfg = build_config(config_path, {"skin.model": str(skin_path) if skin_path else None,
+                                     "segment.isolation": isolation})
     s = Session(session)
+    if cfg.segment.isolation == "skin":
+        s.require_colour("segment.isolation = 'skin' (skin classes)")
     end = len(s) if end is None else min(end, len(s))
     if start >= max(end, 1) and len(s):
         raise HandtrackError(f"--start {start} is beyond the last frame {len(s) - 1}", s.path)
-    seg = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment)
+    seg = Segmenter.from_config(cfg, SkinModel.from_config(cfg.skin))
     for sub in ("skin", "mask", "depth"):
         (output / sub).mkdir(parents=True, exist_ok=True)
     indices = list(range(start, end))
@@ -91,7 +125,7 @@ def segment_command(session, output, skin_path, start, end, config_path):
         found += obs.hand_found
         write_observation(output, item.index, obs)
         if item.index in sheet_at:
-            rows.append(sheet_tile(item.rgb, obs, item.index))
+            rows.append(sheet_tile(item, obs, item.index))
     if rows:
         sheet = output / "contact_sheet.png"
         if not cv2.imwrite(str(sheet), np.vstack(rows)):

@@ -29,21 +29,44 @@ FORMAT = "handtrack-session"
 VERSION = 1
 _FRAME_RE = re.compile(r"^(\d{6})\.png$")
 REQUIRED_KEYS = ("format", "version", "device", "frame_count", "fps", "width", "height", "depth_unit", "intrinsics")
+#: ``streams`` of session.json (formats.md 1): colour and depth (the default), or depth only.
+STREAMS_RGBD = ("rgb", "depth")
+STREAMS_DEPTH = ("depth",)
 
 
 @dataclass(frozen=True)
 class Frame:
-    """One RGB-D frame: ``rgb`` (H, W, 3) uint8 RGB, ``depth`` (H, W) uint16 mm."""
+    """One RGB-D frame: ``rgb`` (H, W, 3) uint8 RGB, or None in a depth-only session; ``depth`` (H, W)
+    uint16 mm."""
 
     index: int
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     depth: np.ndarray
     timestamp_s: float | None = None
+
+    @property
+    def picture(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB to show the frame: the colour, or for a depth-only frame its depth in grey
+        (near bright, far dark, the 1st-99th percentile of the valid depth stretched; 0 = no depth)."""
+        if self.rgb is not None:
+            return self.rgb
+        return np.repeat(depth_grey(self.depth)[..., None], 3, axis=2)
 
     @property
     def depth_m(self) -> np.ndarray:
         """Depth in metres as float32, 0 where unknown."""
         return self.depth.astype(np.float32) * np.float32(0.001)
+
+
+def depth_grey(depth_mm: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 grey of a depth image (H, W) mm: near bright, far dark, 0 where no depth."""
+    valid = depth_mm > 0
+    out = np.zeros(depth_mm.shape, np.uint8)
+    if valid.any():
+        lo, hi = np.percentile(depth_mm[valid], [1.0, 99.0])
+        scaled = (hi - depth_mm.astype(np.float32)) / max(float(hi - lo), 1.0)
+        out[valid] = np.clip(40.0 + 215.0 * scaled[valid], 40, 255).astype(np.uint8)
+    return out
 
 
 class BadFrame(Exception):
@@ -68,6 +91,12 @@ class SessionInfo:
     created: str = ""
     notes: str = ""
     extra: dict = field(default_factory=dict)
+    streams: tuple[str, ...] = STREAMS_RGBD
+
+    @property
+    def depth_only(self) -> bool:
+        """True for a depth-only session (``streams = ["depth"]``, no ``rgb/``)."""
+        return self.streams == STREAMS_DEPTH
 
     def to_json(self) -> dict:
         meta = {
@@ -81,6 +110,8 @@ class SessionInfo:
             "depth_unit": "mm",
             "intrinsics": self.intrinsics.to_dict(),
         }
+        if self.depth_only:
+            meta["streams"] = list(self.streams)
         if self.timestamps_s is not None:
             meta["timestamps_s"] = [float(t) for t in self.timestamps_s]
         meta["created"] = self.created or utc_now()
@@ -127,6 +158,9 @@ def parse_session_json(path: Path) -> SessionInfo:
         intr = Intrinsics(*(_number(k, key, path, positive=key in ("fx", "fy")) for key in ("fx", "fy", "cx", "cy")))
     except SessionError as e:
         raise SessionError(f"intrinsics.{e.message}", path) from None
+    streams = meta.get("streams", list(STREAMS_RGBD))
+    if streams not in (list(STREAMS_RGBD), list(STREAMS_DEPTH)):
+        raise SessionError(f'streams must be ["rgb", "depth"] or ["depth"], got {streams!r}', path)
     ts = meta.get("timestamps_s")
     if ts is not None:
         if not isinstance(ts, list) or len(ts) != meta["frame_count"]:
@@ -134,12 +168,12 @@ def parse_session_json(path: Path) -> SessionInfo:
             raise SessionError(f"{n} timestamps_s for {meta['frame_count']} frames", path)
         if not all(isinstance(t, (int, float)) and not isinstance(t, bool) for t in ts):
             raise SessionError("timestamps_s must be numbers", path)
-    known = set(REQUIRED_KEYS) | {"timestamps_s", "created", "notes"}
+    known = set(REQUIRED_KEYS) | {"timestamps_s", "created", "notes", "streams"}
     return SessionInfo(
         frame_count=meta["frame_count"], width=meta["width"], height=meta["height"], fps=fps,
         intrinsics=intr, device=str(meta["device"]), timestamps_s=ts,
         created=str(meta.get("created", "")), notes=str(meta.get("notes", "")),
-        extra={k2: v for k2, v in meta.items() if k2 not in known},
+        extra={k2: v for k2, v in meta.items() if k2 not in known}, streams=tuple(streams),
     )
 
 
@@ -169,7 +203,9 @@ class Session:
     """A session directory opened for reading.
 
     ``Session(path)`` validates ``session.json``, the folders and the frame
-    count, and probes the first readable frame for size and bit depth.
+    count, and probes the first readable frame for size and bit depth. A
+    depth-only session (``streams = ["depth"]``) has no ``rgb/``; its frames'
+    ``rgb`` is None.
     """
 
     def __init__(self, path: str | Path):
@@ -179,7 +215,7 @@ class Session:
         self.info = parse_session_json(self.path / "session.json")
         n = self.info.frame_count
         found = {}
-        for sub in ("rgb", "depth"):
+        for sub in self.info.streams:
             folder = self.path / sub
             if not folder.is_dir():
                 raise SessionError(f"missing folder {sub}/", folder)
@@ -188,6 +224,12 @@ class Session:
             if beyond:
                 raise SessionError(f"{len(beyond)} frames beyond frame_count {n} "
                                    f"(first: {beyond[0]:06d}.png)", folder)
+        if self.depth_only:
+            if n and len(found["depth"]) != n:
+                raise SessionError(f"frame_count is {n} but depth/ holds {len(found['depth'])} frames",
+                                   self.path / "session.json")
+            self._probe(sorted(found["depth"]))
+            return
         if n and len(found["rgb"]) != n and len(found["depth"]) != n:
             raise SessionError(f"frame_count is {n} but rgb/ holds {len(found['rgb'])} and "
                                f"depth/ {len(found['depth'])} frames", self.path / "session.json")
@@ -199,7 +241,9 @@ class Session:
         first_bad = None
         for i in indices:
             rgb_p, dep_p = self.rgb_path(i), self.depth_path(i)
-            rgb, dep = read_image(rgb_p), read_image(dep_p)
+            dep = read_image(dep_p)
+            rgb = np.zeros(dep.shape[:2] + (3,), np.uint8) if self.depth_only and dep is not None \
+                else read_image(rgb_p)
             if rgb is None or dep is None:
                 first_bad = first_bad or (rgb_p if rgb is None else dep_p)
                 continue
@@ -222,6 +266,17 @@ class Session:
     # -- access -------------------------------------------------------------
     def __len__(self) -> int:
         return self.info.frame_count
+
+    @property
+    def depth_only(self) -> bool:
+        """True when the session has no colour (``streams = ["depth"]``)."""
+        return self.info.depth_only
+
+    def require_colour(self, what: str) -> None:
+        """A one-line :class:`SessionError` naming the session when it is depth-only and ``what`` needs colour."""
+        if self.depth_only:
+            raise SessionError(f"is a depth-only session (streams = [\"depth\"]); {what} needs colour (rgb/)",
+                               self.path)
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -248,13 +303,16 @@ class Session:
             raise IndexError(index)
         w, h = self.size
         rgb_p, dep_p = self.rgb_path(index), self.depth_path(index)
-        bgr = read_image(rgb_p)
-        if bgr is None:
-            raise BadFrame(index, rgb_p, "missing or unreadable")
-        if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
-            raise BadFrame(index, rgb_p, f"want 8-bit 3-channel, got {bgr.dtype} {bgr.shape}")
-        if bgr.shape[:2] != (h, w):
-            raise BadFrame(index, rgb_p, f"size {bgr.shape[1]}x{bgr.shape[0]} differs from {w}x{h}")
+        rgb = None
+        if not self.depth_only:
+            bgr = read_image(rgb_p)
+            if bgr is None:
+                raise BadFrame(index, rgb_p, "missing or unreadable")
+            if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
+                raise BadFrame(index, rgb_p, f"want 8-bit 3-channel, got {bgr.dtype} {bgr.shape}")
+            if bgr.shape[:2] != (h, w):
+                raise BadFrame(index, rgb_p, f"size {bgr.shape[1]}x{bgr.shape[0]} differs from {w}x{h}")
+            rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         depth = read_image(dep_p)
         if depth is None:
             raise BadFrame(index, dep_p, "missing or unreadable")
@@ -263,7 +321,7 @@ class Session:
         if depth.shape != (h, w):
             raise BadFrame(index, dep_p, f"size {depth.shape[1]}x{depth.shape[0]} differs from {w}x{h}")
         ts = self.info.timestamps_s[index] if self.info.timestamps_s else index / self.info.fps
-        return Frame(index=index, rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth=depth, timestamp_s=float(ts))
+        return Frame(index=index, rgb=rgb, depth=depth, timestamp_s=float(ts))
 
     def frames(self, indices=None) -> Iterator[Frame | BadFrame]:
         """Yield each frame of ``indices`` (default all), or the :class:`BadFrame` in its place."""
@@ -292,11 +350,17 @@ class SessionWriter:
 
     ``session.json`` is rewritten atomically (write + rename) by :meth:`flush`
     and :meth:`close`, so the directory is a valid session holding every frame
-    written so far at any moment a flush has happened.
+    written so far at any moment a flush has happened. ``streams =
+    ("depth",)`` writes a depth-only session (no ``rgb/``; :meth:`write` takes
+    ``rgb = None``).
     """
 
     def __init__(self, path: str | Path, width: int, height: int, intrinsics: Intrinsics, fps: float = 30.0,
-                 device: str = "unknown", notes: str = "", overwrite: bool = False):
+                 device: str = "unknown", notes: str = "", overwrite: bool = False,
+                 streams: tuple[str, ...] = STREAMS_RGBD):
+        streams = tuple(streams)
+        if streams not in (STREAMS_RGBD, STREAMS_DEPTH):
+            raise ValueError(f"streams must be {STREAMS_RGBD} or {STREAMS_DEPTH}, got {streams}")
         self.path = Path(path)
         if (self.path / "session.json").exists():
             if not overwrite:
@@ -307,21 +371,27 @@ class SessionWriter:
                     for f in (self.path / sub).glob("[0-9][0-9][0-9][0-9][0-9][0-9].png"):
                         f.unlink()
             (self.path / "ground_truth.h5").unlink(missing_ok=True)
-        (self.path / "rgb").mkdir(parents=True, exist_ok=True)
-        (self.path / "depth").mkdir(parents=True, exist_ok=True)
+        for sub in streams:
+            (self.path / sub).mkdir(parents=True, exist_ok=True)
         self.info = SessionInfo(frame_count=0, width=width, height=height, fps=fps, intrinsics=intrinsics,
-                                device=device, timestamps_s=[], created=utc_now(), notes=notes)
+                                device=device, timestamps_s=[], created=utc_now(), notes=notes, streams=streams)
         self.flush()
 
-    def write(self, rgb: np.ndarray, depth: np.ndarray, timestamp_s: float | None = None) -> int:
-        """Append one frame: ``rgb`` (H, W, 3) uint8 RGB, ``depth`` (H, W) uint16 mm. Returns its index."""
+    def write(self, rgb: np.ndarray | None, depth: np.ndarray, timestamp_s: float | None = None) -> int:
+        """Append one frame: ``rgb`` (H, W, 3) uint8 RGB (None in a depth-only session), ``depth`` (H, W)
+        uint16 mm. Returns its index."""
         h, w = self.info.height, self.info.width
-        if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
-            raise ValueError(f"rgb must be uint8 {h}x{w}x3, got {rgb.dtype} {rgb.shape}")
+        if self.info.depth_only:
+            if rgb is not None:
+                raise ValueError("a depth-only session takes rgb = None")
+        elif rgb is None or rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb must be uint8 {h}x{w}x3, got {getattr(rgb, 'dtype', None)} "
+                             f"{getattr(rgb, 'shape', None)}")
         if depth.shape != (h, w) or depth.dtype != np.uint16:
             raise ValueError(f"depth must be uint16 {h}x{w}, got {depth.dtype} {depth.shape}")
         i = self.info.frame_count
-        _write_png(self.path / "rgb" / f"{i:06d}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        if rgb is not None:
+            _write_png(self.path / "rgb" / f"{i:06d}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         _write_png(self.path / "depth" / f"{i:06d}.png", depth)
         if timestamp_s is None:
             timestamp_s = i / self.info.fps

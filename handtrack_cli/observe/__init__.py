@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from . import skin_sets
 from .components import hysteresis, skin_components
+from .hand_candidate import HandCandidate, WristCut, depth_components, hand_candidate, wrist_cut
 from .segment import (
     Observation,
     Segmenter,
@@ -12,6 +13,7 @@ from .segment import (
     robust_centre,
     synthetic_frame,
 )
+from .skin_adapt import AdaptiveSkin, trimmed_gaussian
 from .skin_model import (
     DEFAULT_MODEL_FILE,
     FORMAT,
@@ -44,6 +46,13 @@ from .skin_train import (
 )
 
 __all__ = [
+    "AdaptiveSkin",
+    "HandCandidate",
+    "WristCut",
+    "depth_components",
+    "hand_candidate",
+    "trimmed_gaussian",
+    "wrist_cut",
     "DEFAULT_MODEL_FILE",
     "Dataset",
     "FORMAT",

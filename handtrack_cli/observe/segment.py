@@ -13,8 +13,30 @@ Thesis 3.1 (median filter), 3.2.3 (skin blobs, hysteresis, blob choice) and
    the tracking range [z_Tmin, z_Tmax] and, given a previous hand centre,
    within ``hand_radius_m`` of it (2.3.3, which the thesis skipped).
 
-Everything is OpenCV / numpy over whole images; the only Python loop runs over
-the few candidate blobs when choosing the nearest.
+That is ``segment.isolation = "skin"``. Beyond the thesis (issue 15), the
+default ``"depth+skin"`` starts from depth, so a face the hand touches in the
+image, a body or a table is never the hand, and a colour cast does not lose it:
+
+1. ``isolate``: the depth-first hand candidate
+   (:func:`~handtrack_cli.observe.hand_candidate.hand_candidate`: depth-aware
+   blobs, the nearest hand-sized one, the arm cut at the wrist from its width
+   profile, the previous hand preferred) and the working range from it,
+   bounded by [z_Tmin, z_Tmax];
+2. ``skin``: the skin model adapted to the session from the candidate's
+   pixels (:class:`~handtrack_cli.observe.skin_adapt.AdaptiveSkin`), blended
+   with the prior; strong / weak classes and hysteresis as above;
+3. S_O = the candidate's skin pixels (skin refines the silhouette: a sleeve,
+   a shadow), or the candidate itself when skin covers less than
+   ``min_skin_fraction`` of it (the colour cannot be trusted on that frame);
+   D_O = the depth inside S_O within the working range (and ``hand_radius_m``
+   of the previous hand).
+
+``"depth"`` (and every depth-only session, whose frames have ``rgb = None``)
+uses the candidate alone. Where no depth candidate is found but colour is
+there, ``"depth+skin"`` falls back to the skin blobs.
+
+Everything is OpenCV / numpy over whole images; the only Python loops run over
+the few candidate blobs.
 """
 
 from __future__ import annotations
@@ -25,10 +47,12 @@ import cv2
 import numpy as np
 
 from ..camera import KINECT_V1, Intrinsics
-from ..config import SegmentConfig
+from ..config import AdaptConfig, CandidateConfig, SegmentConfig
 from ..io.session import Frame
 from ..timing import StageTimer
-from .components import skin_components
+from .components import hysteresis, skin_components
+from .hand_candidate import hand_candidate
+from .skin_adapt import AdaptiveSkin
 from .skin_model import SKIN_STRONG, SKIN_WEAK, SkinModel
 
 _AREA, _LEFT, _TOP, _WIDTH, _HEIGHT = (cv2.CC_STAT_AREA, cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
@@ -46,8 +70,15 @@ class Observation:
     (per-coordinate median) or None; ``centroid_uv`` (2,) pixel centroid of S_O
     or None; ``bbox`` (x0, y0, x1, y1) pixel box of S_O (x1, y1 exclusive) or
     None; ``timing`` seconds per stage (``preprocess``, ``skin``, ``isolate``);
-    ``blobs`` the number of skin blobs that passed hysteresis and tau_B;
-    ``reason`` why no hand was found ("" when one was).
+    ``blobs`` the number of skin blobs that passed hysteresis and tau_B (or
+    of depth blobs examined); ``reason`` why no hand was found ("" when one
+    was). Depth-first isolation also gives ``candidate`` (H, W) bool the
+    depth candidate before skin refined it (None: skin isolation or none
+    found), ``range_m`` (near, far) the working range of D_O, metres, and
+    ``colour`` how S_O was made: "skin" (skin blobs), "refined" (candidate
+    and skin), "depth" (candidate alone: no colour, isolation "depth", or
+    skin covering too little of it). ``skin`` is all zeros when no colour was
+    classified.
     """
 
     skin: np.ndarray
@@ -60,6 +91,9 @@ class Observation:
     timing: dict[str, float] = field(default_factory=dict)
     blobs: int = 0
     reason: str = ""
+    candidate: np.ndarray | None = None
+    range_m: tuple[float, float] | None = None
+    colour: str = "skin"
 
 
 def _blob_points(labels: np.ndarray, label: int, stats: np.ndarray, depth: np.ndarray, lo_mm: float,
@@ -85,13 +119,31 @@ def robust_centre(points: np.ndarray) -> np.ndarray | None:
 
 
 class Segmenter:
-    """Turns frames into observations with one skin model and one :class:`SegmentConfig`."""
+    """Turns the frames of one session into observations.
 
-    def __init__(self, skin_model: SkinModel | None = None, cfg: SegmentConfig | None = None):
+    ``skin_model`` the prior skin model; ``cfg`` the :class:`SegmentConfig`,
+    ``candidate_cfg`` the :class:`CandidateConfig` and ``adapt_cfg`` the
+    :class:`AdaptConfig` (defaults when None). Stateful: the skin model adapts
+    to the frames seen (:attr:`adaptive`), so use one Segmenter per session,
+    frames in order.
+    """
+
+    def __init__(self, skin_model: SkinModel | None = None, cfg: SegmentConfig | None = None,
+                 candidate_cfg: CandidateConfig | None = None, adapt_cfg: AdaptConfig | None = None):
         self.skin_model = skin_model if skin_model is not None else SkinModel.load()
         self.cfg = cfg if cfg is not None else SegmentConfig()
+        self.candidate_cfg = candidate_cfg if candidate_cfg is not None else CandidateConfig()
+        self.adapt_cfg = adapt_cfg if adapt_cfg is not None else AdaptConfig()
+        self.adaptive = AdaptiveSkin(self.skin_model, self.adapt_cfg)
         r = int(self.cfg.dilate_radius)
         self._dilate_radius = r
+
+    @classmethod
+    def from_config(cls, cfg, skin_model: SkinModel | None = None) -> "Segmenter":
+        """The Segmenter of a whole :class:`~handtrack_cli.config.Config` (skin model from ``cfg.skin``
+        unless given)."""
+        return cls(skin_model if skin_model is not None else SkinModel.from_config(cfg.skin), cfg.segment,
+                   cfg.candidate, cfg.adapt)
 
     def observe(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m: np.ndarray | None = None
                 ) -> Observation:
@@ -99,8 +151,17 @@ class Segmenter:
 
         ``previous_centre_m`` (3,) is the previous hand centre (camera frame,
         metres) or None (first frame, lost track): it picks the blob under
-        ``blob_choice = 'nearest'`` and limits D_O to ``hand_radius_m`` around it.
+        ``blob_choice = 'nearest'`` (the candidate within ``track_gate_m``) and
+        limits D_O to ``hand_radius_m`` around it. A frame whose ``rgb`` is
+        None (a depth-only session) is isolated from depth alone.
         """
+        isolation = self.cfg.isolation if frame.rgb is not None else "depth"
+        if isolation == "skin":
+            return self._observe_skin(frame, intrinsics, previous_centre_m)
+        return self._observe_depth(frame, intrinsics, previous_centre_m, isolation)
+
+    def _observe_skin(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m) -> Observation:
+        """Thesis 3.2.3: skin blobs, the fixed skin model."""
         cfg = self.cfg
         clock = StageTimer(("preprocess", "skin", "isolate"))
         with clock("preprocess"):
@@ -113,6 +174,73 @@ class Segmenter:
             obs = self._isolate(classes, frame.depth, intrinsics, previous_centre_m)
         obs.timing = clock.seconds
         return obs
+
+    def _observe_depth(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m, isolation: str
+                       ) -> Observation:
+        """Depth-first: the hand candidate, refined by adapted skin when ``isolation`` is 'depth+skin'."""
+        cfg = self.cfg
+        clock = StageTimer(("preprocess", "skin", "isolate"))
+        use_skin = isolation == "depth+skin"
+        rgb = None
+        depth = frame.depth
+        h, w = depth.shape
+        with clock("preprocess"):
+            if use_skin:
+                rgb = np.ascontiguousarray(frame.rgb)
+                if cfg.median_ksize > 1:
+                    rgb = cv2.medianBlur(rgb, cfg.median_ksize)
+        with clock("isolate"):
+            cand = hand_candidate(depth, intrinsics, self.candidate_cfg, (cfg.depth_min_m, cfg.depth_max_m),
+                                  previous_centre_m)
+        with clock("skin"):
+            classes = np.zeros((h, w), np.uint8)
+            if use_skin:
+                if cand.found and self.adapt_cfg.enabled:
+                    self.adaptive.update(rgb, cand.mask)
+                classes = self.adaptive.classify(rgb) if self.adapt_cfg.enabled else self.skin_model.classify(rgb)
+        with clock("isolate"):
+            if not cand.found:
+                if use_skin:  # no depth candidate: the skin blobs, as the thesis does
+                    obs = self._isolate(classes, depth, intrinsics, previous_centre_m)
+                    obs.reason = obs.reason and f"{cand.reason}; {obs.reason}"
+                else:
+                    obs = Observation(classes, np.zeros((h, w), bool), np.zeros((h, w), np.float32), False,
+                                      blobs=cand.blobs, reason=cand.reason, colour="depth")
+            else:
+                obs = self._from_candidate(cand, classes, depth, intrinsics, previous_centre_m, use_skin)
+        obs.timing = clock.seconds
+        return obs
+
+    def _from_candidate(self, cand, classes: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
+                        previous, use_skin: bool) -> Observation:
+        cfg = self.cfg
+        h, w = depth.shape
+        mask, colour = cand.mask, "depth"
+        if use_skin:
+            skin = hysteresis(classes, self._dilate_radius)
+            if not cfg.mask_dilated:
+                skin &= classes != 0
+            refined = mask & skin
+            if refined.sum() >= cfg.min_skin_fraction * mask.sum():
+                mask, colour = refined, "refined"
+        lo_mm, hi_mm = 1000.0 * cand.range_m[0], 1000.0 * cand.range_m[1]
+        sel = mask & (depth >= lo_mm) & (depth <= hi_mm)
+        vs, us = np.nonzero(sel)
+        points = intrinsics.backproject(us, vs, depth[vs, us] * 0.001)
+        if previous is not None and len(points):
+            near = np.linalg.norm(points - np.asarray(previous, dtype=np.float64).reshape(3), axis=1) \
+                <= cfg.hand_radius_m
+            if not near.all():
+                sel[vs[~near], us[~near]] = False
+                points = points[near]
+        depth_mm = np.where(sel, depth, 0).astype(np.float32)
+        mv, mu = np.nonzero(mask)
+        bbox = (int(mu.min()), int(mv.min()), int(mu.max()) + 1, int(mv.max()) + 1)
+        centroid_uv = np.array([mu.mean(), mv.mean()])
+        found = len(points) > 0
+        return Observation(classes, mask, depth_mm, found, robust_centre(points) if found else None, centroid_uv,
+                           bbox, blobs=cand.blobs, reason="" if found else "no valid depth in range on the hand",
+                           candidate=cand.mask, range_m=cand.range_m, colour=colour)
 
     # -- stage 3 ---------------------------------------------------------------------------
     def _isolate(self, classes: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,

@@ -203,7 +203,7 @@ class Tracker:
         self.hand_changed = False  # set when the model changed; the caller records it and clears the flag
         self._recent_f: deque = deque(maxlen=10)  # F of the last tracked frames (loss by a score jump)
         self.skin_model = skin_model or SkinModel.from_config(cfg.skin)
-        self.segmenter = Segmenter(self.skin_model, cfg.segment)
+        self.segmenter = Segmenter.from_config(cfg, self.skin_model)
         self.objective = Objective(cfg.objective, (cfg.segment.depth_min_m, cfg.segment.depth_max_m))
         self.tile = (cfg.render.tile_width, cfg.render.tile_height)
         max_tiles = -(-max(cfg.pso.particles, cfg.init.particles) // max(1, cfg.tracking.workers))

@@ -31,13 +31,17 @@ from .nyu import (
     read_nyu_frame,
     uvd_to_keypoints,
 )
+from .uvd import LAYOUTS, JointLayout, Labels, import_uvd, layout_named, read_labels, units_to_mm, uvd_keypoints
 
 #: data set name -> import function ``(src, out, ..., frames=None, overwrite=False, progress=None) -> ImportResult``.
-IMPORTERS = {"nyu": import_nyu, "images": import_images}
+IMPORTERS = {"nyu": import_nyu, "images": import_images, "uvd": import_uvd}
 
 __all__ = [
     "IMPORTERS",
     "ImportResult",
+    "JointLayout",
+    "LAYOUTS",
+    "Labels",
     "NYU_FPS",
     "NYU_INTRINSICS",
     "NYU_JOINT_NAMES",
@@ -56,5 +60,10 @@ __all__ = [
     "read_colour",
     "read_depth_units",
     "read_nyu_frame",
+    "units_to_mm",
+    "uvd_keypoints",
     "uvd_to_keypoints",
+    "import_uvd",
+    "layout_named",
+    "read_labels",
 ]

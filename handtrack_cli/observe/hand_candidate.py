@@ -323,7 +323,15 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
             chosen = good[i]
     mask = none.copy()
     mask[chosen["ys"], chosen["xs"]] = True
-    mask = _regrow(mask, chosen, d, valid, intrinsics, cfg)
+    grown = _regrow(mask, chosen, d, valid, intrinsics, cfg)
+    vs, us = np.nonzero(grown)
+    z_grown = z_all[vs, us]
+    area = float(_pixel_area_m2(z_grown, intrinsics).sum())
+    pts = intrinsics.backproject(us, vs, z_grown)
+    if area <= cfg.max_area_m2 and float(np.hypot(*np.ptp(pts[:, :2], axis=0))) <= cfg.max_extent_m:
+        # (a regrowth no longer hand-sized ran into something else: then the piece stays alone)
+        mask = grown
+        chosen.update(z=z_grown, area=area, centre=np.median(pts, axis=0))
     if cfg.fill_holes_px > 0:
         # pixels with no depth (edge dropouts, shadows) inside the silhouette are the hand's too
         k = 2 * cfg.fill_holes_px + 1
@@ -332,10 +340,6 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
         filled = mask | (closed & (d == 0))
     else:
         filled = mask
-    vs, us = np.nonzero(mask)
-    chosen["z"] = z_all[vs, us]
-    chosen["area"] = float(_pixel_area_m2(chosen["z"], intrinsics).sum())
-    chosen["centre"] = np.median(intrinsics.backproject(us, vs, chosen["z"]), axis=0)
     z = chosen["z"]
     near = max(range_m[0], float(np.percentile(z, 1.0)) - cfg.range_margin_m)
     far = min(range_m[1], float(np.percentile(z, 99.0)) + cfg.range_margin_m)

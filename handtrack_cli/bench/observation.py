@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Config
+from ..config import Config
 
 CAST_GAINS = (0.7, 1.0, 1.4)
 CAST_BRIGHTNESS = 0.5
@@ -42,10 +42,10 @@ def before_config(cfg: Config) -> Config:
 
 def true_hand_masks(session, hand_scale: float, backend: str = "osmesa") -> np.ndarray:
     """(N, H, W) bool: the hand model alone in each frame's ground-truth pose, visible pixels."""
-    from .io import read_ground_truth
-    from .model import HandModel
-    from .render import DepthRenderer
-    from .config import HandConfig
+    from ..config import HandConfig
+    from ..io import read_ground_truth
+    from ..model import HandModel
+    from ..render import DepthRenderer
 
     gt = read_ground_truth(session.ground_truth_path)
     if gt.poses is None:
@@ -72,7 +72,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str) -> list[float]:
     """Per-frame IoU of S_O against ``truth`` (N, H, W) for one ``variant``: 'colour', 'cast' or 'depth'."""
-    from .observe import Segmenter, SkinModel
+    from ..observe import Segmenter, SkinModel
 
     seg = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment, cfg.candidate, cfg.adapt)
     previous, out = None, []
@@ -106,9 +106,9 @@ def depth_only_copy(src: Path, dst: Path) -> Path:
 def observation_suite(root: Path, suite=None, frames: int = 40, budget: str = "default", base: Config | None = None,
                       workers: int = 2, track: bool = True, progress=None) -> dict:
     """Mask IoU (before / after, colour / cast / depth) and tracking error before / after per sequence."""
-    from .benchmarks import SUITE, _budget_config, make_sequence, track_and_score
-    from .io import Session
-    from .render import machine_description
+    from ..io import Session
+    from .stages import machine_description
+    from .suites import SUITE, _budget_config, make_sequence, track_and_score
 
     base = base or Config()
     suite = suite or SUITE
@@ -141,7 +141,7 @@ def _f(v, nd=3):
 
 def observation_markdown(result: dict) -> str:
     """The Markdown section of :func:`observation_suite`'s result."""
-    from .benchmarks import _budget_label
+    from .markdown import _budget_label
 
     m = result["machine"]
     rows = result["rows"]

@@ -43,7 +43,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from .skin import SkinModel, rgb_to_uv
+from .skin_model import SkinModel, rgb_to_uv
 
 
 def trimmed_gaussian(uv: np.ndarray, trim_radius: float, iterations: int = 3

@@ -30,10 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FormatError, HandtrackError, read_user_file
-from .importers import ImportResult, Progress, _plain, list_images, parse_frame_range, read_depth_units
-from .io import KEYPOINT_NAMES, write_ground_truth
-from .session import Intrinsics, SessionWriter
+from ...camera import Intrinsics
+from ...errors import FormatError, HandtrackError, read_user_file
+from ...pose import KEYPOINT_NAMES
+from ..session import SessionWriter
+from ..truth import write_ground_truth
+from ..frames import parse_frame_range
+from .common import ImportResult, Progress, _plain
+from .images import list_images, read_depth_units
 
 
 @dataclass(frozen=True)
