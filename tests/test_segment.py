@@ -1,6 +1,12 @@
-"""Hand detection and isolation on drawn frames, and the `segment` command's files."""
+"""Hand detection and isolation on drawn frames, and the `segment` command's files.
+
+The drawn scenes test the thesis's skin-blob isolation (``segment.isolation = "skin"``); the depth-first
+isolation has its own tests in test_observe_depth.py.
+"""
 
 from __future__ import annotations
+
+import dataclasses
 
 import cv2
 import numpy as np
@@ -49,7 +55,8 @@ def scene(hand_mm=600, face_mm=700):
 
 
 def observe(rgb, depth, cfg=None, previous=None):
-    seg = Segmenter(MODEL, cfg or SegmentConfig(median_ksize=1, dilate_radius=0, min_blob_pixels=100))
+    cfg = cfg or SegmentConfig(median_ksize=1, dilate_radius=0, min_blob_pixels=100)
+    seg = Segmenter(MODEL, dataclasses.replace(cfg, isolation="skin"))
     return seg.observe(Frame(0, rgb, depth), K, previous)
 
 

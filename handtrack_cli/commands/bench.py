@@ -287,6 +287,7 @@ def _robust_accuracy(cfg, frames, budgets, methods, sequence_names, size, worst,
 @click.option("--budget", type=click.Choice(sorted(BUDGETS)), default="default", show_default=True)
 @click.option("--repeats", type=click.IntRange(1, 20), default=1, show_default=True,
               help="Measure every way this many times in turn (forwards, then backwards) and keep the fastest.")
+
 @workdir_option
 @config_option
 @json_option
@@ -330,6 +331,44 @@ def bench_landmarks(sessions, frames, config_path, as_json, markdown):
     echo(text)
     if markdown:
         update_markdown(markdown, "landmarks", "Learned landmarks in the loop (`handtrack bench landmarks`)", text)
+
+
+
+@bench_group.command("observe")
+@click.option("--frames", type=click.IntRange(2, 10000), default=40, show_default=True,
+              help="Frames per synthetic sequence.")
+@click.option("--budget", type=click.Choice(sorted(benchmarks.BUDGETS)), default="default", show_default=True,
+              help="Budget of the tracking runs.")
+@click.option("--no-track", "no_track", is_flag=True, help="Only the mask IoU, no tracking runs.")
+@click.option("--save", type=click.Path(dir_okay=False, path_type=Path), help="Also save the raw results (JSON).")
+@workdir_option
+@config_option
+@json_option
+@markdown_option
+def bench_observe(frames, budget, no_track, save, workdir, config_path, as_json, markdown):
+    """Hand-mask IoU against the true hand mask and tracking error, before and after issue 15.
+
+    Per sequence of the accuracy suite: S_O of the thesis's skin blobs and of
+    the depth-first isolation, with colour, with a colour cast and with depth
+    only, against the hand model rendered alone in the true pose; and the
+    mean keypoint error of tracking before and after (and depth only).
+    """
+    from ..bench.observation import observation_markdown, observation_suite
+
+    cfg = build_config(config_path)
+    r = observation_suite(_workdir(workdir), frames=frames, budget=budget, base=cfg, workers=cfg.tracking.workers,
+                          track=not no_track,
+                          progress=lambda it: progress(it, total=len(benchmarks.SUITE), desc="sequences",
+                                                       unit="seq"))
+    if save:
+        save.write_text(json.dumps(r, indent=1, default=float))
+    if as_json:
+        emit_json(r)
+    text = observation_markdown(r)
+    echo(text)
+    if markdown:
+        benchmarks.update_markdown(markdown, "observe", "Hand isolation on synthetic sequences "
+                                   "(`handtrack bench observe`)", text)
 
 
 @bench_group.command("all")
