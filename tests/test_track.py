@@ -193,9 +193,12 @@ def test_resume_of_a_complete_file_adds_nothing(session, full, tmp_path):
 def test_frames_without_a_hand_and_bad_frames_get_their_status_rows(session, tmp_path, capsys):
     broken = tmp_path / "broken"
     shutil.copytree(session, broken)
-    # frame 1: a plain blue-grey wall, no skin anywhere; frame 3: a depth PNG that does not decode
+    # frame 1: a plain blue-grey wall 2.5 m away, no skin and no hand in depth anywhere; frame 3: a depth
+    # PNG that does not decode
     ok, png = cv2.imencode(".png", np.full((240, 320, 3), (150, 90, 60), np.uint8))  # BGR
     (broken / "rgb" / "000001.png").write_bytes(png.tobytes())
+    ok, png = cv2.imencode(".png", np.full((240, 320), 2500, np.uint16))
+    (broken / "depth" / "000001.png").write_bytes(png.tobytes())
     (broken / "depth" / "000003.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
     out = tmp_path / "broken.h5"
     assert main(["-q", "track", str(broken), "-o", str(out), "--workers", "1", "--end", "5"]) == 0
