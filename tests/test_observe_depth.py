@@ -240,3 +240,7 @@ def test_colour_only_commands_say_so_on_a_depth_only_session(tmp_path, capsys):
     assert main(["-q", "segment", str(out), "-o", str(tmp_path / "o"), "--isolation", "skin"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("handtrack: error: ") and "\n" not in err and "colour" in err and str(out) in err
+    (tmp_path / "skin.toml").write_text('[segment]\nisolation = "skin"\n')
+    assert main(["-q", "track", str(out), "-o", str(tmp_path / "p.h5"), "--config", str(tmp_path / "skin.toml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("handtrack: error: ") and "\n" not in err and "needs colour" in err

@@ -77,6 +77,8 @@ def track_command(session, output, start, end, step, particles, generations, bud
                                      "hand.handedness": hand,
                                      "landmarks.enabled": None if landmarks is None else landmarks == "on"})
     s = Session(session)
+    if cfg.segment.isolation == "skin":
+        s.require_colour("segment.isolation = 'skin' (skin blobs)")
     frames = select_frames(len(s), start, end, step)
     skin_model = SkinModel.from_config(cfg.skin)
 
