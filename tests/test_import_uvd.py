@@ -5,13 +5,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from conftest import check_format
 
 from handtrack_cli.cli import main
 from handtrack_cli.io import Session, read_ground_truth
-from handtrack_cli.pose import KEYPOINT_NAMES
 from handtrack_cli.io.importers import LAYOUTS
-
-from conftest import check_format
+from handtrack_cli.pose import KEYPOINT_NAMES
 
 W, H = 80, 60
 FX, FY, CX, CY = 240.0, 241.0, 39.5, 29.5
@@ -44,7 +43,7 @@ def _fixture(root, layout: str, frames: int = 3, named: bool = False, count_line
         cv2.imwrite(str(ddir / f"frame{i}.png"), raw)
         raws.append(raw)
         cols = []
-        for name, ours in zip(lay.joints, lay.keypoints):
+        for ours in lay.keypoints:
             if ours is None:
                 u, v, d = 40.0, 30.0, 4000.0  # a joint that is no keypoint of ours (a palm point)
             else:

@@ -10,15 +10,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import REPO, check_format
 
-from handtrack_cli.cli import main
 from handtrack_cli.camera import Intrinsics
+from handtrack_cli.cli import main
 from handtrack_cli.config import Config
 from handtrack_cli.io import Frame, Session, SessionWriter, read_ground_truth
 from handtrack_cli.observe import Segmenter, SkinModel, depth_components, hand_candidate
 from handtrack_cli.synth import SKIN_RGB
-
-from conftest import REPO, check_format
 
 SR305 = REPO.parent / "shared" / "data" / "sr305-depth"
 W, H = 320, 240

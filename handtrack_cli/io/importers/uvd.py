@@ -33,9 +33,9 @@ import numpy as np
 from ...camera import Intrinsics
 from ...errors import FormatError, HandtrackError, read_user_file
 from ...pose import KEYPOINT_NAMES
+from ..frames import parse_frame_range
 from ..session import SessionWriter
 from ..truth import write_ground_truth
-from ..frames import parse_frame_range
 from .common import ImportResult, Progress, _plain
 from .images import list_images, read_depth_units
 
