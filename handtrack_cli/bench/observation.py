@@ -104,8 +104,12 @@ def depth_only_copy(src: Path, dst: Path) -> Path:
 
 
 def observation_suite(root: Path, suite=None, frames: int = 40, budget: str = "default", base: Config | None = None,
-                      workers: int = 2, track: bool = True, progress=None) -> dict:
-    """Mask IoU (before / after, colour / cast / depth) and tracking error before / after per sequence."""
+                      workers: int = 2, track: bool = True, seeds: int = 1, progress=None) -> dict:
+    """Mask IoU (before / after, colour / cast / depth) and tracking error before / after per sequence.
+
+    Each tracking run is repeated with ``pso.seed`` 0 .. ``seeds - 1``; the
+    error is the mean over the seeds (``error_*_runs_mm`` holds each).
+    """
     from ..io import Session
     from .stages import machine_description
     from .suites import SUITE, _budget_config, make_sequence, track_and_score
@@ -127,16 +131,25 @@ def observation_suite(root: Path, suite=None, frames: int = 40, budget: str = "d
             for name, cfg, session_dir in (
                     ("before", cfg_before, path), ("after", cfg_after, path),
                     ("after_depth", cfg_after, depth_only_copy(path, path.parent / (path.name + "-depth")))):
-                run = track_and_score(session_dir, _budget_config(cfg, budget, workers, scale), motion, seed, scale,
-                                      budget)
-                row[f"error_{name}_mm"] = run.mean_mm
-                row[f"fps_{name}"] = run.fps
+                runs = [track_and_score(session_dir, _budget_config(cfg.override({"pso.seed": k}), budget, workers,
+                                                                    scale), motion, seed, scale, budget)
+                        for k in range(seeds)]
+                errors = [r.mean_mm for r in runs]
+                row[f"error_{name}_runs_mm"] = errors
+                row[f"error_{name}_mm"] = None if None in errors else float(np.mean(errors))
+                row[f"fps_{name}"] = float(np.mean([r.fps for r in runs]))
         rows.append(row)
-    return {"machine": machine_description(), "frames": frames, "budget": budget, "rows": rows}
+    return {"machine": machine_description(), "frames": frames, "budget": budget, "seeds": seeds, "rows": rows}
 
 
 def _f(v, nd=3):
     return "-" if v is None else f"{v:.{nd}f}"
+
+
+def _err(row: dict, name: str) -> str:
+    runs = [v for v in row.get(f"error_{name}_runs_mm", []) if v is not None]
+    text = _f(row.get(f"error_{name}_mm"), 1)
+    return text + (f" ({min(runs):.1f}-{max(runs):.1f})" if len(runs) > 1 else "")
 
 
 def observation_markdown(result: dict) -> str:
@@ -154,7 +167,10 @@ def observation_markdown(result: dict) -> str:
         f"over the frames. *Before*: 2D skin blobs with the fixed table B.1 (c) model (`segment.isolation = "
         f"\"skin\"`, `adapt.enabled = false`, the code before issue 15). *After*: the depth-first candidate "
         f"refined by adapted skin (the defaults). *Cast*: gains 0.7 / 1.0 / 1.4 on R G B at half brightness. "
-        f"*Depth*: the same frames with no colour.",
+        f"*Depth*: the same frames with no colour."
+        + (f" Tracking error: mean 21-keypoint error, mean over {result.get('seeds', 1)} PSO seeds "
+           f"(`pso.seed` 0-{result.get('seeds', 1) - 1}; in brackets the smallest and largest run)."
+           if track and result.get("seeds", 1) > 1 else ""),
         "",
         "| motion | seed | IoU before | IoU before, cast | IoU after | IoU after, cast | IoU after, depth only |"
         + (f" error before (mm, {_budget_label(result['budget'])}) | error after | error after, depth only |"
@@ -165,8 +181,7 @@ def observation_markdown(result: dict) -> str:
         line = (f"| {r['motion']} | {r['seed']} | {_f(r['iou_before_colour'])} | {_f(r['iou_before_cast'])} | "
                 f"{_f(r['iou_after_colour'])} | {_f(r['iou_after_cast'])} | {_f(r['iou_after_depth'])} |")
         if track:
-            line += (f" {_f(r['error_before_mm'], 1)} | {_f(r['error_after_mm'], 1)} | "
-                     f"{_f(r['error_after_depth_mm'], 1)} |")
+            line += "".join(f" {_err(r, k)} |" for k in ("before", "after", "after_depth"))
         lines.append(line)
     mean = lambda k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))  # noqa: E731
     line = (f"| **all** | | **{mean('iou_before_colour'):.3f}** | **{mean('iou_before_cast'):.3f}** | "

@@ -340,12 +340,14 @@ def bench_landmarks(sessions, frames, config_path, as_json, markdown):
 @click.option("--budget", type=click.Choice(sorted(benchmarks.BUDGETS)), default="default", show_default=True,
               help="Budget of the tracking runs.")
 @click.option("--no-track", "no_track", is_flag=True, help="Only the mask IoU, no tracking runs.")
+@click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
+              help="Repeat every tracking run with pso.seed 0 .. N-1 and report the mean error.")
 @click.option("--save", type=click.Path(dir_okay=False, path_type=Path), help="Also save the raw results (JSON).")
 @workdir_option
 @config_option
 @json_option
 @markdown_option
-def bench_observe(frames, budget, no_track, save, workdir, config_path, as_json, markdown):
+def bench_observe(frames, budget, no_track, seeds, save, workdir, config_path, as_json, markdown):
     """Hand-mask IoU against the true hand mask and tracking error, before and after issue 15.
 
     Per sequence of the accuracy suite: S_O of the thesis's skin blobs and of
@@ -357,7 +359,7 @@ def bench_observe(frames, budget, no_track, save, workdir, config_path, as_json,
 
     cfg = build_config(config_path)
     r = observation_suite(_workdir(workdir), frames=frames, budget=budget, base=cfg, workers=cfg.tracking.workers,
-                          track=not no_track,
+                          track=not no_track, seeds=seeds,
                           progress=lambda it: progress(it, total=len(benchmarks.SUITE), desc="sequences",
                                                        unit="seq"))
     if save:
