@@ -111,6 +111,22 @@ def test_the_forearm_is_cut_at_the_wrist_from_depth_alone():
     assert obs.mask[truth].mean() > 0.9
 
 
+def test_nearest_hand_sized_blob_unless_tracking_prefers_the_previous_hand():
+    """Two hand-sized blobs: the nearer wins on a fresh start, the one at the previous hand when tracking;
+    a blob far too large (a wall-sized board in range) is never the hand."""
+    depth = np.full((H, W), 2500, np.uint16)
+    depth[150:, :] = 700                                     # a board across the bottom, in range
+    cv2.ellipse(depth, (80, 80), (_px(0.045, 0.5), _px(0.07, 0.5)), 0, 0, 360, 500, -1)
+    cv2.ellipse(depth, (240, 80), (_px(0.045, 0.6), _px(0.07, 0.6)), 0, 0, 360, 600, -1)
+    seg = segmenter(isolation="depth")
+    first = seg.observe(Frame(0, None, depth), K)
+    assert first.hand_found and abs(first.centroid_uv[0] - 80) < 5
+    at_second = K.backproject(240, 80, 0.6)
+    tracked = seg.observe(Frame(1, None, depth), K, at_second)
+    assert tracked.hand_found and abs(tracked.centroid_uv[0] - 240) < 5
+    assert not tracked.mask[150:].any()
+
+
 def test_egocentric_range_hand_at_30_cm():
     """A hand 0.3 m from the camera is found when the configured range is the egocentric 0.25-0.45 m."""
     rgb, depth, truth = hand_scene(hand_z=0.3, face_z=0.4, face_touches=False)
