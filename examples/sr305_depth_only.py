@@ -13,9 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from handtrack_cli.analysis import depth_image
 from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import Config
-from handtrack_cli.io import depth_grey
 from handtrack_cli.observe import hand_candidate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ def main(src: Path, out: Path, columns: int = 5, thumb: int = 208) -> None:
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         depth = (raw.astype(np.float64) * 0.125 + 0.5).astype(np.uint16)
         cand = hand_candidate(depth, SR305_INTRINSICS, cfg.candidate, (cfg.segment.depth_min_m, cfg.segment.depth_max_m))
-        tile = cv2.cvtColor(depth_grey(depth), cv2.COLOR_GRAY2BGR)
+        tile = depth_image(depth, 1e3 * cfg.segment.depth_min_m, 1e3 * cfg.segment.depth_max_m)[..., ::-1].copy()
         tile[cand.mask] = (0.35 * tile[cand.mask] + (0, 165, 0)).astype(np.uint8)
         if cand.wrist is not None and cand.wrist.cut:
             # the cut line: through the cut point, across the hand's axis, drawn at the hand's depth

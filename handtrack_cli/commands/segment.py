@@ -8,9 +8,10 @@ import click
 import cv2
 import numpy as np
 
+from ..analysis.overlay import depth_image
 from ..config import ISOLATIONS
 from ..errors import HandtrackError
-from ..io.session import BadFrame, Frame, Session, depth_grey
+from ..io.session import BadFrame, Frame, Session
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
 from ._common import build_config, config_option, echo, progress
@@ -37,18 +38,19 @@ def _label(tile: np.ndarray, text: str, row: int = 1) -> None:
     cv2.putText(tile, text, (4, 14 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
 
 
-def sheet_tile(frame: Frame, obs: Observation, index: int) -> np.ndarray:
-    """One contact-sheet row (BGR), the stages of :data:`SHEET_COLUMNS`: the frame (depth in grey without
-    colour) with S_O outlined; the depth candidate over the depth (green; the working range's depth in
-    grey); the skin classes of the adapted model (black when no colour was classified); the final S_O
-    (white; red: candidate pixels that skin took out); D_O in colour."""
+def sheet_tile(frame: Frame, obs: Observation, index: int, depth_range_m: tuple[float, float]) -> np.ndarray:
+    """One contact-sheet row (BGR), the stages of :data:`SHEET_COLUMNS`: the frame (without colour, its
+    depth in grey: white at ``depth_range_m``'s near end, metres) with S_O outlined; the depth candidate in
+    green over the grey depth, with its working range; the skin classes of the adapted model (black when
+    no colour was classified); the final S_O (white; red: candidate pixels that skin took out) and how it
+    was made; D_O in colour."""
     h, w = obs.skin.shape
     th = max(1, round(THUMB_W * h / w))
-    picture = cv2.cvtColor(frame.picture, cv2.COLOR_RGB2BGR)
+    grey = depth_image(frame.depth, 1e3 * depth_range_m[0], 1e3 * depth_range_m[1])  # RGB, near white
+    picture = cv2.cvtColor(frame.rgb if frame.rgb is not None else grey, cv2.COLOR_RGB2BGR)
     contours, _ = cv2.findContours(obs.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(picture, contours, -1, (0, 255, 0), max(1, w // 160))
-    grey = depth_grey(frame.depth)
-    cand = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    cand = grey[..., ::-1].copy()
     if obs.candidate is not None:
         cand[obs.candidate] = (0.4 * cand[obs.candidate] + (0, 150, 0)).astype(np.uint8)
     skin = cv2.cvtColor(obs.skin, cv2.COLOR_GRAY2BGR)
@@ -72,7 +74,8 @@ def sheet_tile(frame: Frame, obs: Observation, index: int) -> np.ndarray:
         _label(tile, name)
     if obs.range_m is not None:
         _label(tiles[1], f"range {obs.range_m[0]:.2f}-{obs.range_m[1]:.2f} m", 2)
-    _label(tiles[3], f"S_O from {obs.colour}", 2)
+    _label(tiles[3], {"refined": "candidate & skin", "depth": "depth alone", "skin": "skin blobs"}.get(
+        obs.colour, obs.colour), 2)
     return np.hstack(tiles)
 
 
@@ -125,7 +128,7 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
         found += obs.hand_found
         write_observation(output, item.index, obs)
         if item.index in sheet_at:
-            rows.append(sheet_tile(item, obs, item.index))
+            rows.append(sheet_tile(item, obs, item.index, (cfg.segment.depth_min_m, cfg.segment.depth_max_m)))
     if rows:
         sheet = output / "contact_sheet.png"
         if not cv2.imwrite(str(sheet), np.vstack(rows)):

@@ -33,7 +33,6 @@ from .session import (
     SessionInfo,
     SessionStats,
     SessionWriter,
-    depth_grey,
     parse_session_json,
     read_image,
     session_stats,

@@ -45,28 +45,9 @@ class Frame:
     timestamp_s: float | None = None
 
     @property
-    def picture(self) -> np.ndarray:
-        """(H, W, 3) uint8 RGB to show the frame: the colour, or for a depth-only frame its depth in grey
-        (near bright, far dark, the 1st-99th percentile of the valid depth stretched; 0 = no depth)."""
-        if self.rgb is not None:
-            return self.rgb
-        return np.repeat(depth_grey(self.depth)[..., None], 3, axis=2)
-
-    @property
     def depth_m(self) -> np.ndarray:
         """Depth in metres as float32, 0 where unknown."""
         return self.depth.astype(np.float32) * np.float32(0.001)
-
-
-def depth_grey(depth_mm: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 grey of a depth image (H, W) mm: near bright, far dark, 0 where no depth."""
-    valid = depth_mm > 0
-    out = np.zeros(depth_mm.shape, np.uint8)
-    if valid.any():
-        lo, hi = np.percentile(depth_mm[valid], [1.0, 99.0])
-        scaled = (hi - depth_mm.astype(np.float32)) / max(float(hi - lo), 1.0)
-        out[valid] = np.clip(40.0 + 215.0 * scaled[valid], 40, 255).astype(np.uint8)
-    return out
 
 
 class BadFrame(Exception):

@@ -17,7 +17,10 @@ hand from depth:
    profile along the blob's principal axis, in metres at its depth), then
    kept when it is hand-sized at its depth (area and length in metres). The
    nearest such blob wins; when tracking, the one nearest the previous hand
-   centre, within ``track_gate_m``.
+   centre, within ``track_gate_m``. Parts of the same hand that depth jumps
+   split off (curled fingers in front of the palm) rejoin it (``regrow_*``),
+   and pixels without depth inside its silhouette are filled in
+   (``fill_holes_px``).
 3. The observation's working range is the candidate's depth span plus a
    margin, clipped to the configured range (so an egocentric 0.25-0.45 m or
    a desk-top 0.4-0.9 m range are both just bounds).
@@ -180,7 +183,9 @@ class HandCandidate:
     depth blob it came from (before the depth extent and wrist cut);
     ``wrist`` the :class:`WristCut` or None; ``area_m2``, ``length_m`` of the
     kept hand; ``blobs`` how many depth blobs were large enough to look at;
-    ``reason`` why none was found ("" when one was).
+    ``reason`` why none was found ("" when one was); ``details`` one dict per
+    examined piece (``label``, ``area`` m^2, ``length`` m, ``ok``, ``near`` m),
+    for diagnosis.
     """
 
     mask: np.ndarray
@@ -266,7 +271,7 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
                    previous_centre_m: np.ndarray | None = None) -> HandCandidate:
     """The hand in ``depth_mm`` (H, W) mm from depth alone (see the module doc).
 
-    ``cfg`` a :class:`~handtrack_cli.config.HandCandidateConfig`; ``range_m``
+    ``cfg`` a :class:`~handtrack_cli.config.CandidateConfig`; ``range_m``
     (near, far) the configured working range, metres (the bound);
     ``previous_centre_m`` (3,) the previous hand centre (camera frame, metres)
     or None.

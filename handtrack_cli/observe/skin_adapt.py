@@ -72,7 +72,7 @@ class AdaptiveSkin:
     """The skin model of one session, adapted frame by frame (see the module doc).
 
     ``prior``: the :class:`~handtrack_cli.skin.SkinModel` to start from and
-    blend with; ``cfg``: a :class:`~handtrack_cli.config.AdaptiveSkinConfig`.
+    blend with; ``cfg``: a :class:`~handtrack_cli.config.AdaptConfig`.
     :attr:`model` is the adapted model (the prior before any update);
     :meth:`classify` blends it with the prior.
     """
