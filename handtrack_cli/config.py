@@ -112,6 +112,8 @@ class AdaptConfig:
     trim_radius: float = _doc("a frame's colour fit keeps the pixels within this Mahalanobis radius (the sleeve "
                               "or a shadow inside the candidate fall out)", default=2.5)
     min_pixels: int = _doc("a frame adapts the model only with at least this many candidate pixels", default=200)
+    max_pixels: int = _doc("a frame's colour fit uses at most this many of the candidate's pixels (evenly "
+                           "strided)", default=4000)
     min_inlier_fraction: float = _doc("... and when at least this fraction of them fit the trimmed Gaussian",
                                       default=0.5)
     erode_px: int = _doc("the candidate is eroded by this many pixels before its colours are used (edges mix "
@@ -358,8 +360,9 @@ def _validate(cfg: Config) -> Config:
         (0 < cfg.adapt.rate <= 1, "adapt.rate", "must be in (0, 1]"),
         (cfg.adapt.covariance_scale > 0 and cfg.adapt.min_std > 0 and cfg.adapt.trim_radius > 0, "adapt.covariance_scale",
          "scale, min_std and trim_radius must be > 0"),
-        (cfg.adapt.min_pixels >= 3 and 0 <= cfg.adapt.min_inlier_fraction <= 1 and cfg.adapt.erode_px >= 0,
-         "adapt.min_pixels", "min_pixels >= 3, min_inlier_fraction in [0, 1], erode_px >= 0"),
+        (3 <= cfg.adapt.min_pixels <= cfg.adapt.max_pixels and 0 <= cfg.adapt.min_inlier_fraction <= 1
+         and cfg.adapt.erode_px >= 0,
+         "adapt.min_pixels", "3 <= min_pixels <= max_pixels, min_inlier_fraction in [0, 1], erode_px >= 0"),
         (cfg.hand.hand_scale > 0, "hand.hand_scale", "must be > 0"),
         (cfg.hand.handedness in ("right", "left", "auto"), "hand.handedness", "must be 'right', 'left' or 'auto'"),
         (min(cfg.hand.thumb_scale, cfg.hand.index_scale, cfg.hand.middle_scale, cfg.hand.ring_scale,

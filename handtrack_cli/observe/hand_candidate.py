@@ -32,23 +32,22 @@ offsets, never over pixels.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-#: The 8 neighbour offsets (dy, dx).
-_OFFSETS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+#: Half of the 8 neighbour offsets (dy, dx); each pair of neighbours is visited once, both ways.
+_FORWARD = ((0, 1), (1, -1), (1, 0), (1, 1))
 
 
-def _shift(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
-    """``out[y, x] = a[y + dy, x + dx]`` (``fill`` outside the image)."""
-    h, w = a.shape
-    out = np.full_like(a, fill)
-    ys, yd = (slice(dy, h), slice(0, h - dy)) if dy >= 0 else (slice(0, h + dy), slice(-dy, h))
-    xs, xd = (slice(dx, w), slice(0, w - dx)) if dx >= 0 else (slice(0, w + dx), slice(-dx, w))
-    out[yd, xd] = a[ys, xs]
-    return out
+def _pairs(shape: tuple[int, int], dy: int, dx: int) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
+    """Slices ``(p, q)`` such that ``a[q]`` is the neighbour at (dy, dx) of each pixel of ``a[p]``."""
+    h, w = shape
+    p = (slice(0, h - dy), slice(max(0, -dx), w - max(0, dx)))
+    q = (slice(dy, h), slice(max(0, dx), w - max(0, -dx)))
+    return p, q
 
 
 def depth_components(depth_mm: np.ndarray, valid: np.ndarray, jump_mm: float) -> tuple[int, np.ndarray]:
@@ -59,13 +58,14 @@ def depth_components(depth_mm: np.ndarray, valid: np.ndarray, jump_mm: float) ->
     (H, W) any numeric dtype, mm; ``valid`` (H, W) bool. Returns ``(n, labels
     (H, W) int32)``, label 0 = not valid, components 1 .. n - 1.
     """
-    d = depth_mm.astype(np.float32)
+    d = np.asarray(depth_mm, dtype=np.float32)
     valid = np.asarray(valid, dtype=bool)
     far = np.zeros(valid.shape, dtype=bool)  # behind a valid neighbour by more than the jump
-    for dy, dx in _OFFSETS:
-        nd = _shift(d, dy, dx, np.float32(0))
-        nv = _shift(valid, dy, dx, False)
-        far |= nv & (d - nd > jump_mm)
+    for dy, dx in _FORWARD:
+        p, q = _pairs(d.shape, dy, dx)
+        diff = d[p] - d[q]
+        far[p] |= valid[q] & (diff > jump_mm)
+        far[q] |= valid[p] & (diff < -jump_mm)
     core = valid & ~far
     n, labels = cv2.connectedComponents(core.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
     # The pixels taken out join a neighbouring component on their own side of the jump.
@@ -73,12 +73,13 @@ def depth_components(depth_mm: np.ndarray, valid: np.ndarray, jump_mm: float) ->
     if rest.any():
         best = np.full(d.shape, np.inf, dtype=np.float32)
         joined = np.zeros_like(labels)
-        for dy, dx in _OFFSETS:
-            nl = _shift(labels, dy, dx, 0)
-            diff = np.abs(d - _shift(d, dy, dx, np.float32(0)))
-            take = rest & (nl > 0) & (diff < jump_mm) & (diff < best)
-            joined[take] = nl[take]
-            best[take] = diff[take]
+        for dy, dx in _FORWARD:
+            p, q = _pairs(d.shape, dy, dx)
+            diff = np.abs(d[p] - d[q])
+            for a, b in ((p, q), (q, p)):  # a pixel of a taken out, its neighbour in b labelled
+                take = rest[a] & (labels[b] > 0) & (diff < jump_mm) & (diff < best[a])
+                joined[a][take] = labels[b][take]
+                best[a][take] = diff[take]
         labels = np.where(rest, joined, labels)
     return n, labels
 
@@ -206,12 +207,14 @@ def _pixel_area_m2(z_m: np.ndarray, intrinsics) -> np.ndarray:
     return z_m * z_m / (intrinsics.fx * intrinsics.fy)
 
 
-def _assess(ys, xs, z, label, intrinsics, cfg, shape) -> dict:
-    """One piece of a depth blob (pixels ``ys``, ``xs`` at depths ``z`` metres): cut at the wrist, measured."""
+def _assess(ys, xs, z, label, intrinsics, cfg, shape, offset) -> dict:
+    """One piece of a depth blob (pixels ``ys``, ``xs`` of the crop at ``offset`` (y0, x0) of an image of
+    ``shape``, at depths ``z`` metres): cut at the wrist, measured."""
     h, w = shape
     near = float(np.percentile(z, 2.0))
     pts = intrinsics.backproject(xs, ys, z)
-    border = (xs <= 1) | (ys <= 1) | (xs >= w - 2) | (ys >= h - 2)
+    ya, xa = ys + offset[0], xs + offset[1]
+    border = (xa <= 1) | (ya <= 1) | (xa >= w - 2) | (ya >= h - 2)
     keep, cut = wrist_cut(pts[:, :2], z, bin_m=cfg.profile_bin_m, max_hand_length_m=cfg.max_hand_length_m,
                           min_hand_length_m=cfg.min_hand_length_m, wrist_ratio=cfg.wrist_ratio, at_border=border)
     ys, xs, z, pts = ys[keep], xs[keep], z[keep], pts[keep]
@@ -277,12 +280,33 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
     or None.
     """
     h, w = depth_mm.shape
-    none = np.zeros((h, w), dtype=bool)
     lo_mm, hi_mm = 1000.0 * range_m[0], 1000.0 * range_m[1]
-    d = depth_mm.astype(np.float32)
-    valid = (d >= lo_mm) & (d <= hi_mm)
+    valid = (depth_mm >= lo_mm) & (depth_mm <= hi_mm)
     if not valid.any():
-        return HandCandidate(none, False, reason="no depth in the working range")
+        return HandCandidate(np.zeros((h, w), dtype=bool), False, reason="no depth in the working range")
+    # Everything below runs on the box of the depth in range (often a small part of the frame).
+    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+    y0, y1 = max(0, int(rows[0]) - 1), min(h, int(rows[-1]) + 2)
+    x0, x1 = max(0, int(cols[0]) - 1), min(w, int(cols[-1]) + 2)
+    box = (slice(y0, y1), slice(x0, x1))
+    crop_k = dataclasses.replace(intrinsics, cx=intrinsics.cx - x0, cy=intrinsics.cy - y0)
+    cand = _candidate(depth_mm[box].astype(np.float32), valid[box], crop_k, cfg, range_m, previous_centre_m,
+                      (h, w), (y0, x0))
+    for name in ("mask", "blob"):
+        part = getattr(cand, name)
+        full = np.zeros((h, w), dtype=bool)
+        if part is not None:
+            full[box] = part
+        setattr(cand, name, full if part is not None or name == "mask" else None)
+    return cand
+
+
+def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previous_centre_m, shape, offset
+               ) -> HandCandidate:
+    """:func:`hand_candidate` on a crop ``d`` (h, w) float32 mm of an image of ``shape`` at ``offset`` (y0, x0);
+    ``intrinsics`` are the crop's."""
+    h, w = d.shape
+    none = np.zeros((h, w), dtype=bool)
     n, labels = depth_components(d, valid, 1000.0 * cfg.jump_m)
     counts = np.bincount(labels.ravel(), minlength=n)
     counts[0] = 0
@@ -313,7 +337,7 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
             pick = piece == j
             if int(pick.sum()) < 20 or float(_pixel_area_m2(z[pick], intrinsics).sum()) < cfg.min_area_m2:
                 continue
-            found.append(_assess(ys[pick], xs[pick], z[pick], int(k), intrinsics, cfg, (h, w)))
+            found.append(_assess(ys[pick], xs[pick], z[pick], int(k), intrinsics, cfg, shape, offset))
     details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near")} for f in found]
     good = [f for f in found if f["ok"]]
     if not good:

@@ -78,7 +78,8 @@ class Observation:
     ``colour`` how S_O was made: "skin" (skin blobs), "refined" (candidate
     and skin), "depth" (candidate alone: no colour, isolation "depth", or
     skin covering too little of it). ``skin`` is all zeros when no colour was
-    classified.
+    classified; with a depth candidate it is classified only in the
+    candidate's box (grown by ``dilate_radius`` + :data:`SKIN_BOX_PAD_PX`).
     """
 
     skin: np.ndarray
@@ -111,6 +112,19 @@ def _blob_points(labels: np.ndarray, label: int, stats: np.ndarray, depth: np.nd
     vs, us = np.nonzero(sel)
     points = intrinsics.backproject(us + x0, vs + y0, box_depth[vs, us] * 0.001)
     return sel, points, (x0, y0)
+
+
+#: With depth-first isolation, skin is classified in the candidate's box grown by the dilation radius and this
+#: many pixels (the rest of the frame's classes stay 0).
+SKIN_BOX_PAD_PX = 8
+
+
+def _box_around(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
+    """The (row, column) slices of ``mask``'s bounding box grown by ``pad`` pixels (inside the image)."""
+    h, w = mask.shape
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    return (slice(max(0, int(rows[0]) - pad), min(h, int(rows[-1]) + pad + 1)),
+            slice(max(0, int(cols[0]) - pad), min(w, int(cols[-1]) + pad + 1)))
 
 
 def robust_centre(points: np.ndarray) -> np.ndarray | None:
@@ -192,12 +206,18 @@ class Segmenter:
         with clock("isolate"):
             cand = hand_candidate(depth, intrinsics, self.candidate_cfg, (cfg.depth_min_m, cfg.depth_max_m),
                                   previous_centre_m)
+        box = None
         with clock("skin"):
             classes = np.zeros((h, w), np.uint8)
             if use_skin:
-                if cand.found and self.adapt_cfg.enabled:
-                    self.adaptive.update(rgb, cand.mask)
-                classes = self.adaptive.classify(rgb) if self.adapt_cfg.enabled else self.skin_model.classify(rgb)
+                classify = self.adaptive.classify if self.adapt_cfg.enabled else self.skin_model.classify
+                if cand.found:  # skin matters only around the candidate: classified in its box
+                    box = _box_around(cand.mask, self._dilate_radius + SKIN_BOX_PAD_PX)
+                    if self.adapt_cfg.enabled:
+                        self.adaptive.update(rgb[box], cand.mask[box])
+                    classes[box] = classify(rgb[box])
+                else:  # the skin-blob fallback looks at the whole frame
+                    classes = classify(rgb)
         with clock("isolate"):
             if not cand.found:
                 if use_skin:  # no depth candidate: the skin blobs, as the thesis does
@@ -207,17 +227,18 @@ class Segmenter:
                     obs = Observation(classes, np.zeros((h, w), bool), np.zeros((h, w), np.float32), False,
                                       blobs=cand.blobs, reason=cand.reason, colour="depth")
             else:
-                obs = self._from_candidate(cand, classes, depth, intrinsics, previous_centre_m, use_skin)
+                obs = self._from_candidate(cand, classes, depth, intrinsics, previous_centre_m, use_skin, box)
         obs.timing = clock.seconds
         return obs
 
     def _from_candidate(self, cand, classes: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
-                        previous, use_skin: bool) -> Observation:
+                        previous, use_skin: bool, box) -> Observation:
         cfg = self.cfg
         h, w = depth.shape
         mask, colour = cand.mask, "depth"
         if use_skin:
-            skin = hysteresis(classes, self._dilate_radius)
+            skin = np.zeros((h, w), dtype=bool)
+            skin[box] = hysteresis(classes[box], self._dilate_radius)
             if not cfg.mask_dilated:
                 skin &= classes != 0
             refined = mask & skin

@@ -43,7 +43,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from .skin_model import SkinModel, rgb_to_uv
+from .skin_model import SkinModel, rgb_to_uv, uv_index
 
 
 def trimmed_gaussian(uv: np.ndarray, trim_radius: float, iterations: int = 3
@@ -83,10 +83,11 @@ class AdaptiveSkin:
         self._m1: np.ndarray | None = None  # session estimate: E[c] (2,)
         self._m2: np.ndarray | None = None  # E[c c^T] (2, 2)
         self.model = prior
+        self._lut: np.ndarray | None = None  # (256, 256) the blended classes of every (U, V)
 
     def reset(self) -> None:
         """Forget the session's estimate (back to the prior)."""
-        self.updates, self._m1, self._m2, self.model = 0, None, None, self.prior
+        self.updates, self._m1, self._m2, self.model, self._lut = 0, None, None, self.prior, None
 
     def update(self, rgb: np.ndarray, hand_mask: np.ndarray) -> bool:
         """Adapt to the colours of ``rgb`` under ``hand_mask``; returns whether the model changed."""
@@ -99,7 +100,10 @@ class AdaptiveSkin:
         if int(sel.sum()) < cfg.min_pixels:
             return False
         u, v = rgb_to_uv(rgb)
-        fit = trimmed_gaussian(np.column_stack([u[sel], v[sel]]), cfg.trim_radius)
+        uv = np.column_stack([u[sel], v[sel]])
+        if len(uv) > cfg.max_pixels:  # evenly strided: a hand's colours do not need every pixel
+            uv = uv[:: -(-len(uv) // cfg.max_pixels)]
+        fit = trimmed_gaussian(uv, cfg.trim_radius)
         if fit is None or fit[2] < cfg.min_inlier_fraction:
             return False
         mean, cov, _ = fit
@@ -112,6 +116,7 @@ class AdaptiveSkin:
             self._m2 = (1 - rate) * self._m2 + rate * m2
         self.updates += 1
         self.model = self._adapted()
+        self._lut = np.maximum(self.prior.lut(), self.model.lut())
         return True
 
     def _adapted(self) -> SkinModel:
@@ -125,7 +130,6 @@ class AdaptiveSkin:
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """(H, W) uint8 classes of ``rgb`` (H, W, 3) uint8: the stronger of the prior's and the adapted
         model's class per pixel (the prior's alone before any update)."""
-        prior = self.prior.classify(rgb)
-        if self.model is self.prior:
-            return prior
-        return np.maximum(prior, self.model.classify(rgb))
+        if self._lut is None:
+            return self.prior.classify(rgb)
+        return self._lut.ravel().take(uv_index(rgb))
