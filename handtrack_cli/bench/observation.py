@@ -192,3 +192,110 @@ def observation_markdown(result: dict) -> str:
                  f"**{mean('error_after_depth_mm'):.1f}** |")
     lines.append(line)
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# On the robust suite (issue 14): random hands in random scenes, with their true masks
+# --------------------------------------------------------------------------------------------
+
+def _robust_run(session_dir: Path, cfg: Config, record: dict) -> dict:
+    """One tracking run scored like the robust suite: mean error (mm, tracked frames), % under 50 mm, % tracked."""
+    from ..io import read_ground_truth
+    from . import robust
+
+    gt = read_ground_truth(Path(session_dir) / "ground_truth.h5")
+    out = robust.run_tracker(Path(session_dir), cfg, record)
+    errors, _ = robust.frame_errors(out, gt.frame_index, gt.keypoints)
+    return robust.score(errors)
+
+
+def robust_observation_suite(root: Path, frames: int | None = None, budget: str = "default",
+                             base: Config | None = None, track: bool = True, depth_track: bool = True,
+                             sequences: tuple[str, ...] | None = None, save: Path | None = None,
+                             progress=None) -> dict:
+    """Per robust-suite sequence: S_O's IoU against the session's true mask (``mask/``) before and after,
+    with colour and with depth only, and the tracker's error before and after (and on the depth-only copy).
+
+    The tracker is told the side and hand scale, as in the robust suite. With ``save`` the result so far is
+    written (JSON) after every sequence.
+    """
+    from ..io import Session
+    from ..synth import read_true_mask
+    from . import robust
+    from .stages import machine_description
+
+    base = base or Config()
+    frames = frames or robust.ROBUST_FRAMES
+    suite = [s for s in robust.ROBUST_SUITE if sequences is None or s.name in sequences]
+    result = {"suite": "robust", "machine": machine_description(), "frames": frames, "budget": budget, "rows": []}
+    for seq in progress(suite) if progress else suite:
+        path = robust.make_robust_sequence(root, seq, frames, backend=base.render.backend)
+        record = {"name": seq.name, "synth": json.loads((path / "synth.json").read_text())}
+        s = Session(path)
+        truth = np.stack([read_true_mask(path, i) for i in range(len(s))])
+        cfg_after = robust.sequence_config(base, record, budget)
+        cfg_before = before_config(cfg_after)
+        row = {"motion": seq.name, "seed": seq.seed, "frames": len(s)}
+        for name, cfg, variant in (("before_colour", cfg_before, "colour"), ("after_colour", cfg_after, "colour"),
+                                   ("after_depth", cfg_after, "depth")):
+            row[f"iou_{name}"] = float(np.mean(mask_ious(s, truth, cfg, variant)))
+        if track:
+            runs = [("before", cfg_before, path), ("after", cfg_after, path)]
+            if depth_track:
+                runs.append(("after_depth", cfg_after, depth_only_copy(path, path.parent / (path.name + "-depth"))))
+            for name, cfg, session_dir in runs:
+                r = _robust_run(session_dir, cfg, record)
+                row[f"error_{name}_mm"] = r["mean_mm"]
+                row[f"tracked_{name}_pct"] = r["pct_tracked"]
+                row[f"below50_{name}_pct"] = r["pct_below_50mm"]
+        result["rows"].append(row)
+        if save:
+            Path(save).write_text(json.dumps(result, indent=1, default=float))
+    return result
+
+
+def robust_observation_markdown(result: dict) -> str:
+    """The Markdown section of :func:`robust_observation_suite`'s result."""
+    from .markdown import _budget_label
+
+    m = result["machine"]
+    rows = result["rows"]
+    track = bool(rows) and "error_before_mm" in rows[0]
+    depth = bool(rows) and "error_after_depth_mm" in rows[0]
+    lines = [
+        f"Machine: {m.get('cpu', '?')}, {m.get('cores', '?')} cores, shared with other agents' jobs (loaded). "
+        f"The robust suite's {len(rows)} sequences of {result['frames']} frames (`bench accuracy --suite robust`: "
+        f"random hands, skin tones, exposures and casts, faces beside, behind and touching the hand, bare "
+        f"forearms, distractors). IoU of S_O against each session's true hand mask (`mask/`), mean over the "
+        f"frames; *before* = the thesis's skin blobs with the fixed model (`segment.isolation = \"skin\"`, "
+        f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour."
+        + (f" Tracking at {_budget_label(result['budget'])}: mean 21-keypoint error over the frames with an "
+           f"estimate (mm) / % of frames under 50 mm / % of frames with an estimate." if track else ""),
+        "",
+        "| sequence | IoU before | IoU after | IoU after, depth only |"
+        + (" error before | error after |" if track else "") + (" error after, depth only |" if depth else ""),
+        "|---|---|---|---|" + ("---|---|" if track else "") + ("---|" if depth else ""),
+    ]
+
+    def err(r, k):
+        if f"error_{k}_mm" not in r:
+            return "-"
+        return (f"{_f(r[f'error_{k}_mm'], 1)} / {r[f'below50_{k}_pct']:.0f}% / {r[f'tracked_{k}_pct']:.0f}%")
+
+    for r in rows:
+        line = f"| {r['motion']} | {_f(r['iou_before_colour'])} | {_f(r['iou_after_colour'])} | {_f(r['iou_after_depth'])} |"
+        if track:
+            line += f" {err(r, 'before')} | {err(r, 'after')} |"
+        if depth:
+            line += f" {err(r, 'after_depth')} |"
+        lines.append(line)
+    if rows:
+        mean = lambda k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))  # noqa: E731
+        line = (f"| **all** | **{mean('iou_before_colour'):.3f}** | **{mean('iou_after_colour'):.3f}** | "
+                f"**{mean('iou_after_depth'):.3f}** |")
+        if track:
+            line += "".join(f" **{mean(f'below50_{k}_pct'):.0f}% < 50 mm** |" for k in ("before", "after"))
+        if depth:
+            line += f" **{mean('below50_after_depth_pct'):.0f}% < 50 mm** |"
+        lines.append(line)
+    return "\n".join(lines)

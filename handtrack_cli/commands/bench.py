@@ -337,8 +337,14 @@ def bench_landmarks(sessions, frames, config_path, as_json, markdown):
 @bench_group.command("observe")
 @click.option("--frames", type=click.IntRange(2, 10000), default=40, show_default=True,
               help="Frames per synthetic sequence.")
-@click.option("--budget", type=click.Choice(sorted(benchmarks.BUDGETS)), default="default", show_default=True,
+@click.option("--budget", type=click.Choice(sorted(BUDGETS)), default="default", show_default=True,
               help="Budget of the tracking runs.")
+@click.option("--suite", type=click.Choice(["model", "robust"]), default="model", show_default=True,
+              help="model: the accuracy suite's sequences (true mask rendered from the pose); robust: the robust "
+                   "suite's (their mask/).")
+@click.option("--sequence", "sequence_names", multiple=True, help="With --suite robust: only these sequences.")
+@click.option("--no-depth-track", "no_depth_track", is_flag=True,
+              help="With --suite robust: no tracking runs on the depth-only copies.")
 @click.option("--no-track", "no_track", is_flag=True, help="Only the mask IoU, no tracking runs.")
 @click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
               help="Repeat every tracking run with pso.seed 0 .. N-1 and report the mean error.")
@@ -347,7 +353,8 @@ def bench_landmarks(sessions, frames, config_path, as_json, markdown):
 @config_option
 @json_option
 @markdown_option
-def bench_observe(frames, budget, no_track, seeds, save, workdir, config_path, as_json, markdown):
+def bench_observe(suite, sequence_names, no_depth_track, frames, budget, no_track, seeds, save, workdir, config_path,
+                  as_json, markdown):
     """Hand-mask IoU against the true hand mask and tracking error, before and after issue 15.
 
     Per sequence of the accuracy suite: S_O of the thesis's skin blobs and of
@@ -355,9 +362,22 @@ def bench_observe(frames, budget, no_track, seeds, save, workdir, config_path, a
     only, against the hand model rendered alone in the true pose; and the
     mean keypoint error of tracking before and after (and depth only).
     """
-    from ..bench.observation import observation_markdown, observation_suite
+    from ..bench.observation import observation_markdown, observation_suite, robust_observation_markdown, robust_observation_suite
 
     cfg = build_config(config_path)
+    if suite == "robust":
+        r = robust_observation_suite(_workdir(workdir), None if frames == 40 else frames, budget, cfg,
+                                     track=not no_track, depth_track=not no_depth_track,
+                                     sequences=sequence_names or None, save=save,
+                                     progress=lambda it: progress(it, total=len(it), desc="sequences", unit="seq"))
+        if as_json:
+            emit_json(r)
+        text = robust_observation_markdown(r)
+        echo(text)
+        if markdown:
+            benchmarks.update_markdown(markdown, "observe-robust", "Hand isolation on the robust suite "
+                                       "(`handtrack bench observe --suite robust`)", text)
+        return
     r = observation_suite(_workdir(workdir), frames=frames, budget=budget, base=cfg, workers=cfg.tracking.workers,
                           track=not no_track, seeds=seeds,
                           progress=lambda it: progress(it, total=len(benchmarks.SUITE), desc="sequences",
