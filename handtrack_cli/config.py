@@ -57,8 +57,9 @@ class SegmentConfig:
                           "candidate alone (also used for depth-only sessions); 'skin': 2D skin blobs (thesis 3.2.3)",
                           default="depth+skin")
     min_skin_fraction: float = _doc("with 'depth+skin': when skin covers less than this fraction of the depth "
-                                    "candidate, the colour is not trusted on that frame and S_O is the candidate",
-                                    default=0.4)
+                                    "candidate, the colour is not trusted on that frame and S_O is the candidate "
+                                    "(skin then only trims a sleeve or a shadow, not a hand the colour model "
+                                    "half-misses)", default=0.9)
 
 
 @dataclass(frozen=True)
