@@ -70,7 +70,6 @@ __all__ = [
     "check_skin",
     "check_truth",
     "count_rows",
-    "depth_grey",
     "importers",
     "parse_frame_range",
     "parse_session_json",
