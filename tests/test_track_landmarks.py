@@ -32,7 +32,11 @@ def test_landmarks_off_gives_the_rows_of_the_tracker_before_landmarks(tmp_path):
     from handtrack_cli.io import read_poses
 
     out = tmp_path / "off.h5"
+    # the observation as it was then too: skin blobs, no adaptation (issue 15 made depth-first the default)
+    before_15 = tmp_path / "skin_isolation.toml"
+    before_15.write_text('[segment]\nisolation = "skin"\n\n[adapt]\nenabled = false\n')
     r = _handtrack("-q", "track", EXAMPLE, "-o", out, "--end", 10, "--workers", 1, "--landmarks", "off",
+                   "--config", before_15,
                    env={"HANDTRACK_MODEL_DIR": str(tmp_path / "no-models")})  # off needs no model file
     assert r.returncode == 0, r.stderr
     ref, rows = np.load(BEFORE), read_poses(out)
