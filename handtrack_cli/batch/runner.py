@@ -225,6 +225,7 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
                             entry.state, entry.error = FAILED, str(e)
         except KeyboardInterrupt:
             pass  # a second Ctrl-C: do not wait for the workers
+        _adopt_finished_files(outdir, entries)
         for e in entries:
             if e.state == RUNNING:
                 e.state = PENDING
@@ -249,6 +250,25 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
         raise BatchFailed(f"{len(failed)} of {len(entries)} sessions failed ({first.name}: {first.error}); "
                           "the others finished", path)
     return BatchOutcome(m, path, tracked, len(tasks), wall)
+
+
+def _adopt_finished_files(outdir: Path, entries: list[SessionEntry]) -> None:
+    """After an interruption: a task whose file was renamed whole but whose result never reached this
+    process (it ended between the last result read and the stop) is DONE, so that batch.json says what
+    the files are."""
+    for e in entries:
+        if e.state not in (RUNNING, PENDING):
+            continue
+        chunked = len(e.chunks) > 1
+        for c in e.chunks:
+            f = chunk_output(outdir, e.name, c, chunked)
+            if c.state != DONE and f.exists():
+                c.state, c.rows = DONE, count_rows(f)
+        if all(c.state == DONE for c in e.chunks):
+            try:
+                _finish_session(outdir, e)
+            except HandtrackError as err:
+                e.state, e.error = FAILED, str(err)
 
 
 def _record(entry: SessionEntry, task: Task, result: TaskResult) -> None:
