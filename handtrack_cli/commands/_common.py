@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from ..config import Config, load_config
+from ..config import BUDGETS, Config, load_config
 
 
 def state() -> "object":
@@ -57,3 +57,16 @@ def parse_size(value: str, smallest: tuple[int, int], largest: tuple[int, int]) 
     if not (smallest[0] <= w <= largest[0] and smallest[1] <= h <= largest[1]):
         raise click.BadParameter(f"{w}x{h} is outside {smallest[0]}x{smallest[1]}..{largest[0]}x{largest[1]}")
     return w, h
+
+
+def search_options(fn):
+    """``--particles``, ``--generations``, ``--budget``: the PSO budget options that ``track`` and ``batch`` share."""
+    options = [
+        click.option("--particles", type=int, help="Particles per generation (pso.particles)."),
+        click.option("--generations", type=int, help="Generations per frame (pso.generations)."),
+        click.option("--budget", type=click.Choice(sorted(BUDGETS)),
+                     help="Named budget: " + ", ".join(f"{k} = {p}x{g}" for k, (p, g) in BUDGETS.items()) + "."),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn

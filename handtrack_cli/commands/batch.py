@@ -12,7 +12,7 @@ from tqdm import tqdm
 from ..batch import DaskExecutor, SerialExecutor, TlsFiles, dask_client, run_batch
 from ..config import BUDGETS
 from ..errors import ConfigError
-from ._common import build_config, config_option, echo, quiet, state
+from ._common import build_config, config_option, echo, quiet, search_options, state
 
 
 @click.command("batch")
@@ -31,10 +31,7 @@ from ._common import build_config, config_option, echo, quiet, state
               help="Cut sessions longer than this many frames into chunks tracked as separate tasks.")
 @click.option("--overlap", type=click.IntRange(min=0), default=5, show_default=True,
               help="Warm-up frames tracked before each chunk but the first, dropped when the chunks are joined.")
-@click.option("--particles", type=int, help="Particles per generation (pso.particles).")
-@click.option("--generations", type=int, help="Generations per frame (pso.generations).")
-@click.option("--budget", type=click.Choice(sorted(BUDGETS)),
-              help="Named budget: " + ", ".join(f"{k} = {p}x{g}" for k, (p, g) in BUDGETS.items()) + ".")
+@search_options
 @config_option
 @click.option("--skin", "skin_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Skin model JSON (default: the packaged table B.1 c model); workers read it from the same path.")

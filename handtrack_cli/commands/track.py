@@ -19,7 +19,7 @@ from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
 from ..track.tracker import STAGES, Tracker, resume_extras, resume_point, track_session
-from ._common import build_config, config_option, echo, progress
+from ._common import build_config, config_option, echo, progress, search_options
 
 
 @click.command("track")
@@ -29,10 +29,7 @@ from ._common import build_config, config_option, echo, progress
 @click.option("--start", type=int, default=0, show_default=True, help="First frame.")
 @click.option("--end", type=int, default=None, help="Stop before this frame (default: the last frame).")
 @click.option("--step", type=int, default=1, show_default=True, help="Track every STEP-th frame.")
-@click.option("--particles", type=int, help="Particles per generation (pso.particles).")
-@click.option("--generations", type=int, help="Generations per frame (pso.generations).")
-@click.option("--budget", type=click.Choice(sorted(BUDGETS)),
-              help="Named budget: " + ", ".join(f"{k} = {p}x{g}" for k, (p, g) in BUDGETS.items()) + ".")
+@search_options
 @config_option
 @click.option("--skin", "skin_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Skin model JSON (default: the packaged table B.1 c model).")
