@@ -32,3 +32,14 @@ def test_console_script_runs():
 def test_unknown_command_is_a_usage_error(capsys):
     assert main(["no-such-command"]) == 2
     assert "No such command" in capsys.readouterr().err
+
+
+def test_bench_json_is_the_result_alone_and_markdown_still_written(capsys, tmp_path):
+    """`bench ... --json` prints one JSON document and nothing else, and --markdown still writes its section."""
+    import json
+
+    md = tmp_path / "bench.md"
+    assert main(["bench", "kinematics", "-P", "4", "--json", "--markdown", str(md)]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["P"] == 4
+    assert "<!-- bench:kinematics -->" in md.read_text() and "| 4 |" in md.read_text()

@@ -53,32 +53,28 @@ def bench_render(gl, tile, passes, as_json, config_path, markdown=None):
     tile = _tile(tile) or (cfg.render.tile_width, cfg.render.tile_height)
     backends = BACKENDS if gl == "both" else (gl,)
     result = benchmark_render(backends=backends, tile=tile, passes=passes, padding=cfg.render.roi_padding)
-    if as_json:
-        emit_json(result)
-        return
     m = result["machine"]
-    echo(f"machine   {m['cpu']}, {m['cores']} cores; tiles {tile[0]}x{tile[1]}, image 640x480, "
-         f"median of {passes} passes")
+    lines = [f"machine   {m['cpu']}, {m['cores']} cores; tiles {tile[0]}x{tile[1]}, image 640x480, "
+             f"median of {passes} passes"]
     for name, b in result["backends"].items():
         tiled = ", ".join(f"{p} hyps {ms:.3f} ms" for p, ms in b["tiled_ms_per_hypothesis"].items())
-        echo(f"{name:9s} {b['renderer']} ({b['gl_version']})")
-        echo(f"          tiled, per hypothesis: {tiled}")
-        echo(f"          naive (one pyrender 640x480 render + read-back per hypothesis): "
-             f"{b['naive_ms_per_hypothesis']:.3f} ms; one instanced full frame: {b['full_frame_instanced_ms']:.3f} ms")
-        echo(f"          ratio naive / tiled: {b['speedup_vs_naive']:.1f}x "
-             f"(full frame / tiled: {b['speedup_vs_full_frame_instanced']:.1f}x)")
-    if markdown:
-        counts = list(next(iter(result["backends"].values()))["tiled_ms_per_hypothesis"])
-        rows = [f"| backend | {' | '.join(f'{c} hyps / pass' for c in counts)} | naive | full frame, instanced | "
-                f"naive / tiled ({counts[-1]}) |", "|---|" + "---|" * (len(counts) + 3)]
-        for name, b in result["backends"].items():
-            tiled = " | ".join(f"{ms:.3f} ms" for ms in b["tiled_ms_per_hypothesis"].values())
-            rows.append(f"| {name} ({b['renderer']}) | {tiled} | {b['naive_ms_per_hypothesis']:.2f} ms | "
-                        f"{b['full_frame_instanced_ms']:.2f} ms | {b['speedup_vs_naive']:.1f}x |")
-        benchmarks.update_markdown(markdown, "render", "Depth rendering, measured (`handtrack bench render`)",
-                                   _machine_line() + f"Tiles {tile[0]}x{tile[1]}, median of {passes} passes, ms "
-                                   "per hypothesis (the method is described in the section above).\n\n"
-                                   + "\n".join(rows))
+        lines += [f"{name:9s} {b['renderer']} ({b['gl_version']})",
+                  f"          tiled, per hypothesis: {tiled}",
+                  f"          naive (one pyrender 640x480 render + read-back per hypothesis): "
+                  f"{b['naive_ms_per_hypothesis']:.3f} ms; one instanced full frame: "
+                  f"{b['full_frame_instanced_ms']:.3f} ms",
+                  f"          ratio naive / tiled: {b['speedup_vs_naive']:.1f}x "
+                  f"(full frame / tiled: {b['speedup_vs_full_frame_instanced']:.1f}x)"]
+    counts = list(next(iter(result["backends"].values()))["tiled_ms_per_hypothesis"])
+    rows = [f"| backend | {' | '.join(f'{c} hyps / pass' for c in counts)} | naive | full frame, instanced | "
+            f"naive / tiled ({counts[-1]}) |", "|---|" + "---|" * (len(counts) + 3)]
+    for name, b in result["backends"].items():
+        tiled = " | ".join(f"{ms:.3f} ms" for ms in b["tiled_ms_per_hypothesis"].values())
+        rows.append(f"| {name} ({b['renderer']}) | {tiled} | {b['naive_ms_per_hypothesis']:.2f} ms | "
+                    f"{b['full_frame_instanced_ms']:.2f} ms | {b['speedup_vs_naive']:.1f}x |")
+    _publish(result, "\n".join(lines), as_json, markdown, "render", "Depth rendering, measured (`handtrack bench render`)",
+             _machine_line() + f"Tiles {tile[0]}x{tile[1]}, median of {passes} passes, ms "
+             "per hypothesis (the method is described in the section above).\n\n" + "\n".join(rows))
 
 
 
@@ -92,16 +88,12 @@ def bench_kinematics(particles, as_json, markdown):
     from ..bench.stages import benchmark_kinematics
 
     rows = [benchmark_kinematics(P=p) for p in particles]
-    if as_json:
-        emit_json(rows)
-    for r in rows:
-        echo(f"P={r['P']:5d}  {r['ms_per_call']:.3f} ms per call (p90 {r['ms_p90']:.3f}), "
-             f"{r['us_per_pose']:.2f} us per pose")
-    if markdown:
-        body = "| poses per call | ms per call (median) | p90 | us per pose |\n|---|---|---|---|\n" + "\n".join(
-            f"| {r['P']} | {r['ms_per_call']:.3f} | {r['ms_p90']:.3f} | {r['us_per_pose']:.2f} |" for r in rows)
-        benchmarks.update_markdown(markdown, "kinematics", "Forward kinematics (`handtrack bench kinematics`)",
-                                   _machine_line() + body)
+    text = "\n".join(f"P={r['P']:5d}  {r['ms_per_call']:.3f} ms per call (p90 {r['ms_p90']:.3f}), "
+                     f"{r['us_per_pose']:.2f} us per pose" for r in rows)
+    body = "| poses per call | ms per call (median) | p90 | us per pose |\n|---|---|---|---|\n" + "\n".join(
+        f"| {r['P']} | {r['ms_per_call']:.3f} | {r['ms_p90']:.3f} | {r['us_per_pose']:.2f} |" for r in rows)
+    _publish(rows, text, as_json, markdown, "kinematics", "Forward kinematics (`handtrack bench kinematics`)",
+             _machine_line() + body)
 
 
 @bench_group.command("segment")
@@ -113,17 +105,31 @@ def bench_segment(repeats, as_json, markdown):
     from ..bench.stages import benchmark_segment
 
     r = benchmark_segment(repeats=repeats)
-    if as_json:
-        emit_json(r)
     stages = ", ".join(f"{k[:-3]} {v:.2f} ms" for k, v in r.items() if k.endswith("_ms") and k != "frame_ms")
-    echo(f"{r['width']}x{r['height']}: {r['frame_ms']:.2f} ms per frame ({stages})")
+    body = (f"| frame | {' | '.join(k[:-3] for k in r if k.endswith('_ms') and k != 'frame_ms')} |\n"
+            f"|---|{'---|' * (len([k for k in r if k.endswith('_ms')]) - 1)}\n"
+            f"| {r['frame_ms']:.2f} ms | "
+            + " | ".join(f"{v:.2f} ms" for k, v in r.items() if k.endswith("_ms") and k != "frame_ms") + " |")
+    _publish(r, f"{r['width']}x{r['height']}: {r['frame_ms']:.2f} ms per frame ({stages})", as_json, markdown,
+             "segment", "Hand detection and isolation (`handtrack bench segment`)",
+             _machine_line() + f"Median of {repeats} synthetic 640x480 frames.\n\n" + body)
+
+
+def _publish(result, text: str, as_json: bool, markdown: Path | None, section: str, title: str,
+             body: str | None = None) -> None:
+    """What every benchmark command prints and writes.
+
+    ``--json``: ``result`` alone on stdout (machine-readable, nothing else
+    printed); otherwise ``text``. ``--markdown FILE``: ``body`` (default
+    ``text``) into FILE's section ``section`` under the heading ``title``, in
+    either mode.
+    """
+    if as_json:
+        emit_json(result)
+    else:
+        echo(text)
     if markdown:
-        body = (f"| frame | {' | '.join(k[:-3] for k in r if k.endswith('_ms') and k != 'frame_ms')} |\n"
-                f"|---|{'---|' * (len([k for k in r if k.endswith('_ms')]) - 1)}\n"
-                f"| {r['frame_ms']:.2f} ms | "
-                + " | ".join(f"{v:.2f} ms" for k, v in r.items() if k.endswith("_ms") and k != "frame_ms") + " |")
-        benchmarks.update_markdown(markdown, "segment", "Hand detection and isolation (`handtrack bench segment`)",
-                                   _machine_line() + f"Median of {repeats} synthetic 640x480 frames.\n\n" + body)
+        benchmarks.update_markdown(markdown, section, title, text if body is None else body)
 
 
 def _machine_line() -> str:
@@ -157,12 +163,7 @@ def bench_track(frames, budgets, workers, workdir, config_path, as_json, markdow
     r = benchmarks.benchmark_tracking(_workdir(workdir), budgets, workers, frames, cfg,
                                       progress=lambda it: progress(it, total=len(budgets) * len(workers),
                                                                    desc="runs", unit="run"))
-    if as_json:
-        emit_json(r)
-    echo(benchmarks.tracking_markdown(r))
-    if markdown:
-        benchmarks.update_markdown(markdown, "track", "Tracking speed (`handtrack bench track`)",
-                                   benchmarks.tracking_markdown(r))
+    _publish(r, benchmarks.tracking_markdown(r), as_json, markdown, "track", "Tracking speed (`handtrack bench track`)")
 
 
 @bench_group.command("accuracy")
@@ -216,13 +217,8 @@ def bench_accuracy(suite, frames, budgets, methods, sequence_names, size, worst,
         save.write_text(json.dumps(r, indent=1, default=float))
     if plot:
         benchmarks.plot_accuracy(r, plot)
-    if as_json:
-        emit_json(r)
-    text = benchmarks.accuracy_markdown(r, _relative(plot, markdown))
-    echo(text)
-    if markdown:
-        benchmarks.update_markdown(markdown, "accuracy", "Accuracy on synthetic sequences (`make bench-accuracy`)",
-                                   text)
+    _publish(r, benchmarks.accuracy_markdown(r, _relative(plot, markdown)), as_json, markdown, "accuracy",
+             "Accuracy on synthetic sequences (`make bench-accuracy`)")
 
 
 def _relative(plot: Path | None, markdown: Path | None) -> str | None:
@@ -263,15 +259,8 @@ def _robust_accuracy(cfg, frames, budgets, methods, sequence_names, size, worst,
         count, folder = worst
         paths = rs.write_worst(r, root, folder, count, cfg)
         echo(f"wrote {len(paths)} failure pictures under {folder}")
-    if as_json:
-        emit_json(r)
-        return
-    text = rs.robust_markdown(r, _relative(plot, markdown))
-    echo(text)
-    if markdown:
-        benchmarks.update_markdown(markdown, "accuracy-robust",
-                                   "Accuracy on the robust suite: hands that are not the model, scenes that are "
-                                   "not kind (`handtrack bench accuracy --suite robust`)", text)
+    _publish(r, rs.robust_markdown(r, _relative(plot, markdown)), as_json, markdown, "accuracy-robust",
+             "Accuracy on the robust suite, today's defaults (`handtrack bench accuracy --suite robust`)")
 
 
 @bench_group.command("batch")
@@ -302,12 +291,8 @@ def bench_batch(sessions, frames, size, jobs, dask_workers, budget, repeats, wor
     w, h = parse_size(size, (64, 48), (1920, 1440))
     r = benchmarks.benchmark_batch(_workdir(workdir) / "batch", cfg, sessions, frames, (w, h), jobs, dask_workers,
                                    repeats, progress=lambda what: echo(f"measuring {what}"))
-    if as_json:
-        emit_json(r)
-    text = _machine_line() + benchmarks.batch_markdown(r)
-    echo(text)
-    if markdown:
-        benchmarks.update_markdown(markdown, "batch", "Batch throughput (`handtrack bench batch`)", text)
+    _publish(r, _machine_line() + benchmarks.batch_markdown(r), as_json, markdown, "batch",
+             "Batch throughput (`handtrack bench batch`)")
 
 
 @bench_group.command("landmarks")
@@ -320,17 +305,12 @@ def bench_landmarks(sessions, frames, config_path, as_json, markdown):
     """The tracker with and without learned landmarks and the landmark-only baseline on SESSIONS (with
     ground truth), side by side in one run, with frames/s and where the time goes."""
     from ..bench.landmarks import compare_landmarks, landmarks_markdown
-    from ..bench.markdown import update_markdown
 
     cfg = build_config(config_path)
     r = compare_landmarks(sessions, cfg, frames,
                           progress=lambda it: progress(it, total=3 * len(sessions), desc="runs", unit="run"))
-    if as_json:
-        emit_json(r)
-    text = landmarks_markdown(r)
-    echo(text)
-    if markdown:
-        update_markdown(markdown, "landmarks", "Learned landmarks in the loop (`handtrack bench landmarks`)", text)
+    _publish(r, landmarks_markdown(r), as_json, markdown, "landmarks",
+             "Learned landmarks in the loop (`handtrack bench landmarks`)")
 
 
 
@@ -370,13 +350,8 @@ def bench_observe(suite, sequence_names, no_depth_track, frames, budget, no_trac
                                      track=not no_track, depth_track=not no_depth_track,
                                      sequences=sequence_names or None, save=save,
                                      progress=lambda it: progress(it, total=len(it), desc="sequences", unit="seq"))
-        if as_json:
-            emit_json(r)
-        text = robust_observation_markdown(r)
-        echo(text)
-        if markdown:
-            benchmarks.update_markdown(markdown, "observe-robust", "Hand isolation on the robust suite "
-                                       "(`handtrack bench observe --suite robust`)", text)
+        _publish(r, robust_observation_markdown(r), as_json, markdown, "observe-robust",
+                 "Hand isolation on the robust suite (`handtrack bench observe --suite robust`)")
         return
     r = observation_suite(_workdir(workdir), frames=frames, budget=budget, base=cfg, workers=cfg.tracking.workers,
                           track=not no_track, seeds=seeds,
@@ -384,13 +359,8 @@ def bench_observe(suite, sequence_names, no_depth_track, frames, budget, no_trac
                                                        unit="seq"))
     if save:
         save.write_text(json.dumps(r, indent=1, default=float))
-    if as_json:
-        emit_json(r)
-    text = observation_markdown(r)
-    echo(text)
-    if markdown:
-        benchmarks.update_markdown(markdown, "observe", "Hand isolation on synthetic sequences "
-                                   "(`handtrack bench observe`)", text)
+    _publish(r, observation_markdown(r), as_json, markdown, "observe",
+             "Hand isolation on synthetic sequences (`handtrack bench observe`)")
 
 
 @bench_group.command("all")

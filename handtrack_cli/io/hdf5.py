@@ -1,4 +1,4 @@
-"""io.hdf5."""
+"""What the HDF5 files of the contract share: opening with a one-line error, the header, name tables."""
 
 from __future__ import annotations
 
@@ -26,3 +26,11 @@ def _open_h5(path: Path) -> h5py.File:
 def _check_names(f: h5py.File, path: Path, key: str, want: tuple[str, ...]) -> None:
     if key in f.attrs and [_str(v) for v in f.attrs[key]] != list(want):
         raise FormatError(f"attribute {key} differs from the contract's order", path)
+
+
+def _check_header(f: h5py.File, fmt: str, path: Path, version: int = 1) -> None:
+    """The file attributes ``format`` and ``version`` must be the contract's (docs/formats.md 2, 3)."""
+    if _str(f.attrs.get("format", "")) != fmt:
+        raise FormatError(f"attribute format is {f.attrs.get('format')!r}, want {fmt!r}", path)
+    if int(f.attrs.get("version", -1)) != version:
+        raise FormatError(f"unsupported version {f.attrs.get('version')!r}", path)

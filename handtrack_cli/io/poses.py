@@ -21,7 +21,7 @@ import numpy as np
 from .. import __version__
 from ..errors import FormatError
 from ..pose import KEYPOINT_NAMES, POSE_NAMES
-from .hdf5 import _check_names, _open_h5, _str
+from .hdf5 import _check_header, _check_names, _open_h5, _str
 from .session import utc_now
 
 STATUS_TRACKED, STATUS_NO_HAND, STATUS_REINITIALISED, STATUS_BAD_FRAME = 0, 1, 2, 3
@@ -212,10 +212,7 @@ def read_poses(path: str | Path) -> Poses:
     """Read and validate ``poses.h5``."""
     path = Path(path)
     with _open_h5(path) as f:
-        if _str(f.attrs.get("format", "")) != POSES_FORMAT:
-            raise FormatError(f"attribute format is {f.attrs.get('format')!r}, want {POSES_FORMAT!r}", path)
-        if int(f.attrs.get("version", -1)) != 1:
-            raise FormatError(f"unsupported version {f.attrs.get('version')!r}", path)
+        _check_header(f, POSES_FORMAT, path)
         data = {}
         if "frame_index" not in f or not isinstance(f["frame_index"], h5py.Dataset):
             raise FormatError("missing dataset 'frame_index'", path)

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..pose import KEYPOINT_NAMES
-from .hdf5 import _check_names, _open_h5, _str
+from .hdf5 import _check_header, _check_names, _open_h5, _str
 
 TRUTH_FORMAT = "handtrack-ground-truth"
 
@@ -47,10 +47,7 @@ def read_ground_truth(path: str | Path) -> GroundTruth:
     """Read and validate ``ground_truth.h5``."""
     path = Path(path)
     with _open_h5(path) as f:
-        if _str(f.attrs.get("format", "")) != TRUTH_FORMAT:
-            raise FormatError(f"attribute format is {f.attrs.get('format')!r}, want {TRUTH_FORMAT!r}", path)
-        if int(f.attrs.get("version", -1)) != 1:
-            raise FormatError(f"unsupported version {f.attrs.get('version')!r}", path)
+        _check_header(f, TRUTH_FORMAT, path)
         for name in ("frame_index", "keypoints"):
             if name not in f or not isinstance(f[name], h5py.Dataset):
                 raise FormatError(f"missing dataset {name!r}", path)
