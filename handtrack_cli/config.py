@@ -86,6 +86,10 @@ class CandidateConfig:
     wrist_ratio: float = _doc("the wrist is the narrowest slice between the palm and max_hand_length_m when it is "
                               "narrower than this fraction of the palm's width (else the cut is at "
                               "max_hand_length_m)", default=0.9)
+    max_palm_radius_m: float = _doc("largest hand: radius of the largest disc inside the candidate, metres (a palm "
+                                    "or a fist; a face is wider); 0 = no limit", default=0.06)
+    neck_radius_m: float = _doc("a blob too large for a hand is split where it narrows below this inscribed radius "
+                                "(a hand touching a face: at the thumb), metres; 0 = never split", default=0.015)
     track_gate_m: float = _doc("when tracking, the hand-sized candidate nearest the previous hand centre is chosen "
                                "if within this distance, metres (else the nearest to the camera)", default=0.15)
     range_margin_m: float = _doc("the working range is the candidate's depth span widened by this, metres",
@@ -94,6 +98,8 @@ class CandidateConfig:
                                   "this depth of the candidate's span, metres", default=0.03)
     regrow_radius_m: float = _doc("... and within this distance of its centre in the image plane, metres",
                                   default=0.15)
+    regrow_split_m: float = _doc("... but into the parts a split at a neck took away (a face the hand touches) only "
+                                 "within this distance of the piece, metres", default=0.025)
     regrow_gap_px: int = _doc("... across gaps of missing depth of at most this many pixels", default=2)
     fill_holes_px: int = _doc("pixels with no depth inside the candidate's silhouette (closing of this radius, "
                               "pixels) belong to it; 0 = none", default=3)
@@ -234,6 +240,12 @@ class LandmarksConfig:
                                "(on the robust suite's sequences wrong answers scored 0.52-0.60, right ones "
                                "0.65-0.97)", default=0.65)
     crop_scale: float = _doc("side of the square crop fed to the network, times the hand's extent", default=1.8)
+    outside_fraction: float = _doc("when more than this fraction of the landmarks lie off the hand mask (dilated by "
+                                   "mask_margin), the network runs again on the crop with everything off the mask "
+                                   "blacked out (a skin-coloured ball beside the hand read as its thumb), and the "
+                                   "answer with more landmarks on the mask is kept; 1 = never", default=0.05)
+    mask_margin: float = _doc("the hand mask's dilation for outside_fraction and the blacking out, times the "
+                              "landmarks' extent", default=0.03)
     lift_window_m: float = _doc("radius around each landmark searched for the nearest hand surface, metres",
                                 default=0.012)
     ik_iterations: int = _doc("Levenberg-Marquardt steps of the inverse kinematics", default=25)
@@ -249,11 +261,12 @@ class LandmarksConfig:
                                 "confident landmarks exceeds this fraction of the hand's size", default=0.15)
     loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
                                   "(and by 0.12 at least); 0 = off", default=2.5)
-    blob_orientations: bool = _doc("without landmarks, start from 12 orientations at the blob (2 axis directions "
-                                   "x palm towards/away x 3 rolls); off: measured worse on an edge-on hand "
-                                   "(docs/benchmarks.md)", default=False)
-    blob_rolls_deg: float = _doc("without landmarks, the blob's start poses are also rolled by +- this about "
-                                 "the hand's axis (and turned palm away), degrees", default=35.0)
+    blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
+                                   "a short search each, the best kept (off: the open palm facing the camera, both "
+                                   "axis directions)", default=True)
+    blob_rolls: int = _doc("without landmarks, the blob's start poses are rolled about the hand's long axis by "
+                           "this many evenly spaced angles (6: every 60 degrees, palm towards and away included)",
+                           default=6)
     blob_generations: int = _doc("without landmarks, generations of the short search per start orientation",
                                  default=5)
 
@@ -390,10 +403,13 @@ def _validate(cfg: Config) -> Config:
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),
         (0 <= cfg.landmarks.min_presence <= 1, "landmarks.min_presence", "must be in [0, 1]"),
         (cfg.landmarks.crop_scale >= 1, "landmarks.crop_scale", "must be >= 1"),
+        (0 <= cfg.landmarks.outside_fraction <= 1 and cfg.landmarks.mask_margin >= 0, "landmarks.outside_fraction",
+         "outside_fraction must be in [0, 1] and mask_margin >= 0"),
         (cfg.landmarks.lift_window_m > 0, "landmarks.lift_window_m", "must be > 0"),
         (cfg.landmarks.ik_iterations >= 1 and cfg.landmarks.init_variants >= 1
-         and cfg.landmarks.init_generations >= 1 and cfg.landmarks.blob_generations >= 1,
-         "landmarks.ik_iterations", "iterations, variants and generations must be >= 1"),
+         and cfg.landmarks.init_generations >= 1 and cfg.landmarks.blob_generations >= 1
+         and cfg.landmarks.blob_rolls >= 1,
+         "landmarks.ik_iterations", "iterations, variants, generations and rolls must be >= 1"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),
         (cfg.landmarks.loss_distance > 0 and cfg.landmarks.loss_score_jump >= 0, "landmarks.loss_distance",
          "loss_distance must be > 0 and loss_score_jump >= 0"),

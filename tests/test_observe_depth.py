@@ -101,6 +101,19 @@ def test_face_touching_the_hand_is_not_in_the_hand_mask():
         assert (obs.depth_mm[obs.mask] > 0).all() and obs.depth_mm[~obs.mask].max() == 0
 
 
+def test_face_at_the_hands_own_depth_is_split_off_at_the_thumb():
+    """A face touching the thumb at the hand's own depth (no depth jump to break at): the blob is split at the
+    thumb, and S_O holds the hand, not the face."""
+    rgb, depth, truth = hand_scene(face_z=0.5)
+    face = (depth == 500) & ~truth & (np.arange(W)[None] > 130 + _px(0.09, 0.5))
+    assert face.sum() > 2000
+    for isolation in ("depth+skin", "depth"):
+        obs = segmenter(isolation=isolation).observe(Frame(0, rgb if isolation != "depth" else None, depth), K)
+        assert obs.hand_found, obs.reason
+        assert obs.mask[face].mean() < 0.02, isolation
+        assert iou(obs.mask, truth) > 0.8, (isolation, iou(obs.mask, truth))
+
+
 def test_the_forearm_is_cut_at_the_wrist_from_depth_alone():
     """Depth only: the forearm reaching the image edge is cut off near the wrist (sleeve or bare)."""
     rgb, depth, truth = hand_scene(face_touches=False)

@@ -127,7 +127,7 @@ def test_without_landmarks_the_start_is_searched_from_many_orientations():
 def test_landmark_loss_policies():
     """far_from_landmarks fires only when the median projected distance exceeds the threshold;
     score_jumped needs three recent scores, the ratio and the margin; orientation_poses gives six
-    rigid turns per start that keep the hand's centre and its joint angles."""
+    evenly spaced rolls per start that keep the hand's centre and its joint angles."""
     from handtrack_cli.camera import KINECT_V1
     from handtrack_cli.model import HandModel
     from handtrack_cli.pose import named_pose
@@ -144,7 +144,7 @@ def test_landmark_loss_policies():
     assert not score_jumped(0.5, [0.1, 0.1], 2.5)
     assert score_jumped(0.5, [0.1, 0.1, 0.12], 2.5) and not score_jumped(0.2, [0.1, 0.1, 0.12], 2.5)
     centre = kp.mean(axis=0)
-    turned = orientation_poses([pose], centre, np.radians(35.0))
+    turned = orientation_poses([pose], centre, 6)
     assert len(turned) == 6
     for p in turned:
         k = model.forward(p).keypoints[0]

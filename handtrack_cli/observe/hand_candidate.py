@@ -15,9 +15,14 @@ hand from depth:
    ``depth_extent_m`` of the blob's near end (the hand leads; the arm goes
    back towards the body), cut at the wrist (:func:`wrist_cut`: the width
    profile along the blob's principal axis, in metres at its depth), then
-   kept when it is hand-sized at its depth (area and length in metres). The
-   nearest such blob wins; when tracking, the one nearest the previous hand
-   centre, within ``track_gate_m``. Parts of the same hand that depth jumps
+   kept when it is hand-sized at its depth (area and length in metres, and
+   no disc inside it wider than a palm: ``max_palm_radius_m``). A piece too
+   large for a hand (a hand touching a face at its own depth, where no depth
+   jump separates them) is split where it narrows (:func:`split_at_necks`)
+   and each part is judged on its own. The nearest hand-sized piece that
+   does not touch the image border wins (else the nearest of the others);
+   when tracking, the one nearest the previous hand centre, within
+   ``track_gate_m``. Parts of the same hand that depth jumps
    split off (curled fingers in front of the palm) rejoin it (``regrow_*``),
    and pixels without depth inside its silhouette are filled in
    (``fill_holes_px``).
@@ -37,6 +42,9 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
+#: Holes of at most this many pixels inside a blob are sensor speckle (pixels without depth), pixels.
+SPECKLE_PX = 6
 
 #: Half of the 8 neighbour offsets (dy, dx); each pair of neighbours is visited once, both ways.
 _FORWARD = ((0, 1), (1, -1), (1, 0), (1, 1))
@@ -185,7 +193,8 @@ class HandCandidate:
     ``wrist`` the :class:`WristCut` or None; ``area_m2``, ``length_m`` of the
     kept hand; ``blobs`` how many depth blobs were large enough to look at;
     ``reason`` why none was found ("" when one was); ``details`` one dict per
-    examined piece (``label``, ``area`` m^2, ``length`` m, ``ok``, ``near`` m),
+    examined piece (``label``, ``area`` m^2, ``length`` m, ``ok``, ``near`` m, ``edge``: it touches the
+    image border),
     for diagnosis.
     """
 
@@ -207,6 +216,21 @@ def _pixel_area_m2(z_m: np.ndarray, intrinsics) -> np.ndarray:
     return z_m * z_m / (intrinsics.fx * intrinsics.fy)
 
 
+def _hand_sized(ys, xs, z, pts, intrinsics, cfg) -> tuple[bool, float, float]:
+    """Whether pixels ``ys``, ``xs`` at depths ``z`` (m), points ``pts`` (n, 3) m, are hand-sized: area
+    and diagonal (metres) within the bounds, and no disc inside them wider than a palm (a face, a torso
+    is). Returns ``(ok, area m^2, diagonal m)``."""
+    a = float(_pixel_area_m2(z, intrinsics).sum())
+    span = pts[:, :2].max(axis=0) - pts[:, :2].min(axis=0) if len(pts) else np.zeros(2)
+    length = float(np.hypot(*span))
+    ok = bool(len(z) >= 20 and cfg.min_area_m2 <= a <= cfg.max_area_m2 and length <= cfg.max_extent_m)
+    if ok and cfg.max_palm_radius_m > 0:
+        piece = np.zeros((ys.max() - ys.min() + 1, xs.max() - xs.min() + 1), dtype=bool)
+        piece[ys - ys.min(), xs - xs.min()] = True
+        ok = inscribed_radius_px(piece) * float(np.median(z)) / intrinsics.fx <= cfg.max_palm_radius_m
+    return ok, a, length
+
+
 def _assess(ys, xs, z, label, intrinsics, cfg, shape, offset) -> dict:
     """One piece of a depth blob (pixels ``ys``, ``xs`` of the crop at ``offset`` (y0, x0) of an image of
     ``shape``, at depths ``z`` metres): cut at the wrist, measured."""
@@ -218,12 +242,57 @@ def _assess(ys, xs, z, label, intrinsics, cfg, shape, offset) -> dict:
     keep, cut = wrist_cut(pts[:, :2], z, bin_m=cfg.profile_bin_m, max_hand_length_m=cfg.max_hand_length_m,
                           min_hand_length_m=cfg.min_hand_length_m, wrist_ratio=cfg.wrist_ratio, at_border=border)
     ys, xs, z, pts = ys[keep], xs[keep], z[keep], pts[keep]
-    a = float(_pixel_area_m2(z, intrinsics).sum())
-    span = pts[:, :2].max(axis=0) - pts[:, :2].min(axis=0) if len(pts) else np.zeros(2)
-    length = float(np.hypot(*span))
-    ok = bool(len(z) >= 20 and cfg.min_area_m2 <= a <= cfg.max_area_m2 and length <= cfg.max_extent_m)
+    ok, a, length = _hand_sized(ys, xs, z, pts, intrinsics, cfg)
     centre = np.median(pts, axis=0) if len(pts) else None
-    return dict(label=label, ys=ys, xs=xs, z=z, centre=centre, area=a, length=length, ok=ok, near=near, cut=cut)
+    edge = bool(border[keep].any())
+    return dict(label=label, ys=ys, xs=xs, z=z, centre=centre, area=a, length=length, ok=ok, near=near, cut=cut,
+                edge=edge)
+
+
+def fill_speckle(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (h, w) bool with its holes of at most :data:`SPECKLE_PX` pixels filled (sensor speckle:
+    pixels without depth inside a surface; a shadow line along a depth jump is longer and stays open)."""
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    n, holes, stats, _ = cv2.connectedComponentsWithStats(1 - m, connectivity=4, ltype=cv2.CV_32S)
+    speck = stats[:, cv2.CC_STAT_AREA] <= SPECKLE_PX
+    speck[0] = False  # (label 0 of the complement: the mask itself)
+    return m.view(bool) | speck[holes]
+
+
+def inscribed_radius_px(mask: np.ndarray) -> float:
+    """The radius (pixels) of the largest disc inside ``mask`` (h, w) bool, speckle filled first."""
+    m = fill_speckle(np.pad(mask, 1)).view(np.uint8)
+    return float(cv2.distanceTransform(m, cv2.DIST_L2, 5).max())
+
+
+def split_at_necks(mask: np.ndarray, radius_px: float) -> tuple[int, np.ndarray]:
+    """Split a blob where it narrows: a hand and a face it touches at its own depth.
+
+    ``mask`` (h, w) bool one blob (speckle filled first, :func:`fill_speckle`);
+    ``radius_px`` pixels. A part is a maximum of the distance to the blob's
+    edge that is wider than ``radius_px`` and stands out by ``radius_px``
+    over the saddle that leads to a higher one (h-maxima): a palm, a face, a
+    fist are parts; a palm's curled fingers, a forearm narrowing into the
+    wrist are not (their saddle is nearly as wide as they are); a finger or
+    the thumb touching a cheek is the neck between two parts. Every pixel
+    joins the part it is reached from first when the distance transform is
+    flooded (a watershed of the negated distance: the cut runs through the
+    neck). Returns ``(n, labels (h, w) int32)``, labels 1 .. n - 1 inside
+    ``mask``, 0 outside; n = 2 when the blob has no neck.
+    """
+    from skimage.morphology import h_maxima
+    from skimage.segmentation import watershed
+
+    m = fill_speckle(mask).view(np.uint8)
+    dist = cv2.distanceTransform(m, cv2.DIST_L2, 5)
+    # one seed per part: the maxima of the distance that stand out by radius_px over the saddle to a higher one
+    # (a palm and its curled fingers, a palm and its forearm stay one part; a palm and a face do not)
+    peaks = h_maxima(dist, radius_px).astype(bool) & (dist > radius_px)
+    n, seeds = cv2.connectedComponents(peaks.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if n < 3:
+        return 2, np.asarray(mask, dtype=np.int32)
+    labels = watershed(-dist, seeds, mask=m.view(bool)) * np.asarray(mask, dtype=bool)
+    return n, labels.astype(np.int32)
 
 
 def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, intrinsics, cfg) -> np.ndarray:
@@ -258,6 +327,14 @@ def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, in
     if cut is not None and cut.cut:
         near &= ((xy - cut.point_m) @ cut.direction) >= 0
     seed = mask[box]
+    if "others" in chosen:
+        # the parts a split took away (a face at the hand's depth) stay away, but for their pixels next to
+        # the piece (curled fingers the split gave to the face they touch)
+        others = np.zeros_like(mask)
+        others[chosen["others"]] = True
+        g = 2 * int(round(cfg.regrow_split_m * intrinsics.fx / zc)) + 1
+        next_to = cv2.dilate(seed.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (g, g))).view(bool)
+        near &= ~others[box] | next_to
     near |= seed
     g = 2 * cfg.regrow_gap_px + 1
     bridged = cv2.dilate(near.view(np.uint8), np.ones((g, g), np.uint8)) if cfg.regrow_gap_px > 0 else near.view(np.uint8)
@@ -337,14 +414,34 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
             pick = piece == j
             if int(pick.sum()) < 20 or float(_pixel_area_m2(z[pick], intrinsics).sum()) < cfg.min_area_m2:
                 continue
-            found.append(_assess(ys[pick], xs[pick], z[pick], int(k), intrinsics, cfg, shape, offset))
-    details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near")} for f in found]
+            assessed = _assess(ys[pick], xs[pick], z[pick], int(k), intrinsics, cfg, shape, offset)
+            if assessed["ok"] or cfg.neck_radius_m <= 0:
+                found.append(assessed)
+                continue
+            # Too large for a hand: a hand touching a face (or anything at its depth) is split at the neck.
+            py, px, pz = ys[pick], xs[pick], z[pick]
+            sub = np.zeros_like(crop, dtype=bool)
+            sub[py - y0, px - x0] = True
+            r_px = cfg.neck_radius_m * intrinsics.fx / float(np.median(pz))
+            n_parts, parts = split_at_necks(sub, r_px)
+            if n_parts <= 2:
+                found.append(assessed)
+                continue
+            part = parts[py - y0, px - x0]
+            for q in range(1, n_parts):
+                sel_q = part == q
+                if int(sel_q.sum()) < 20 or float(_pixel_area_m2(pz[sel_q], intrinsics).sum()) < cfg.min_area_m2:
+                    continue
+                part_q = _assess(py[sel_q], px[sel_q], pz[sel_q], int(k), intrinsics, cfg, shape, offset)
+                part_q["others"] = (py[~sel_q], px[~sel_q])  # what it was split from (see _regrow)
+                found.append(part_q)
+    details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near", "edge")} for f in found]
     good = [f for f in found if f["ok"]]
     if not good:
         return HandCandidate(none, False, blobs=len(big), details=details,
                              reason="no hand-sized depth blob (area or length out of bounds)")
-    good.sort(key=lambda f: f["near"])
-    chosen = good[0]  # the nearest
+    good.sort(key=lambda f: (f["edge"], f["near"]))
+    chosen = good[0]  # the nearest of those inside the image (a hand leaves the picture seldom; an arm, a body do)
     if prev is not None:
         dist = [float(np.linalg.norm(f["centre"] - prev)) for f in good]
         i = int(np.argmin(dist))
@@ -355,10 +452,9 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
     grown = _regrow(mask, chosen, d, valid, intrinsics, cfg)
     vs, us = np.nonzero(grown)
     z_grown = z_all[vs, us]
-    area = float(_pixel_area_m2(z_grown, intrinsics).sum())
     pts = intrinsics.backproject(us, vs, z_grown)
-    if area <= cfg.max_area_m2 and float(np.hypot(*np.ptp(pts[:, :2], axis=0))) <= cfg.max_extent_m:
-        # (a regrowth no longer hand-sized ran into something else: then the piece stays alone)
+    sized, area, _ = _hand_sized(vs, us, z_grown, pts, intrinsics, cfg)
+    if sized:  # (a regrowth no longer hand-sized ran into something else, a face: then the piece stays alone)
         mask = grown
         chosen.update(z=z_grown, area=area, centre=np.median(pts, axis=0))
     if cfg.fill_holes_px > 0:

@@ -161,21 +161,20 @@ def score_jumped(score: float, recent_scores, ratio: float, margin: float = 0.12
     return score > ratio * typical and score - typical > margin
 
 
-def orientation_poses(poses: list[np.ndarray], centre_m: np.ndarray, roll_rad: float) -> list[np.ndarray]:
-    """Each pose (23,) as given and turned palm away (180 deg about the hand's long axis), each of those
-    rolled by 0 and +-``roll_rad`` about that axis, all about ``centre_m`` (3,): 6 poses per input."""
+def orientation_poses(poses: list[np.ndarray], centre_m: np.ndarray, rolls: int) -> list[np.ndarray]:
+    """Each pose (23,) rolled about the hand's long axis by ``rolls`` evenly spaced angles (0, 360 /
+    ``rolls``, ... degrees: 0 and 180 = palm towards and away when ``rolls`` is even), about ``centre_m``
+    (3,): ``rolls`` poses per input, the joint angles kept."""
     out = []
     centre = np.asarray(centre_m, dtype=np.float64)
     for base in poses:
         base = np.asarray(base, dtype=np.float64)
         axis = quaternion_to_matrix(base[QUAT])[:, 1]  # the hand's long axis (towards the wrist)
-        for turn in (0.0, np.pi):
-            for roll in (0.0, roll_rad, -roll_rad):
-                q = quat_from_axis_angle(axis, turn + roll)
-                r = quaternion_to_matrix(q)
-                pose = base.copy()
-                pose[POS] = centre + r @ (base[POS] - centre)
-                pose[QUAT] = quat_multiply(q, base[QUAT])
-                out.append(pose)
+        for roll in 2.0 * np.pi * np.arange(rolls) / rolls:
+            q = quat_from_axis_angle(axis, roll)
+            r = quaternion_to_matrix(q)
+            pose = base.copy()
+            pose[POS] = centre + r @ (base[POS] - centre)
+            pose[QUAT] = quat_multiply(q, base[QUAT])
+            out.append(pose)
     return out
-

@@ -471,10 +471,10 @@ class Tracker:
 
     def orientation_poses(self, obs: Observation) -> list[np.ndarray]:
         """Start poses (23,) at the blob without landmarks (:func:`~handtrack_cli.track.policies.
-        orientation_poses`): both directions of its axis x palm towards / away x rolled by 0,
-        +-``landmarks.blob_rolls_deg`` about the hand's axis."""
+        orientation_poses`): both directions of its axis x ``landmarks.blob_rolls`` evenly spaced rolls about
+        the hand's long axis."""
         centre = self.hand_centre(self.model.forward(self.blob_poses(obs)[0]).keypoints[0])
-        return orientation_poses(self.blob_poses(obs), centre, np.radians(self.cfg.landmarks.blob_rolls_deg))
+        return orientation_poses(self.blob_poses(obs), centre, self.cfg.landmarks.blob_rolls)
 
     def _initialise_from_orientations(self, obs: Observation, rng: np.random.Generator) -> Swarm:
         """A short search (p particles, blob_generations) from each of :meth:`orientation_poses`, then
