@@ -237,15 +237,16 @@ class LandmarksConfig:
                           "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")
     threads: int = _doc("CPU threads of the LiteRT interpreter", default=1)
     min_presence: float = _doc("landmarks count as found when the network's presence score is at least this "
-                               "(on the robust suite's sequences wrong answers scored 0.52-0.60, right ones "
-                               "0.65-0.97)", default=0.65)
+                               "(on the robust suite's frames, background blacked out: at 0.75, 74 % found, 19 "
+                               "of 134 more than 25 px off, 2 within 15 px rejected; at 0.65, 30 off)",
+                               default=0.75)
     crop_scale: float = _doc("side of the square crop fed to the network, times the hand's extent", default=1.8)
-    outside_fraction: float = _doc("when more than this fraction of the landmarks lie off the hand mask (dilated by "
-                                   "mask_margin), the network runs again on the crop with everything off the mask "
-                                   "blacked out (a skin-coloured ball beside the hand read as its thumb), and the "
-                                   "answer with more landmarks on the mask is kept; 1 = never", default=0.05)
-    mask_margin: float = _doc("the hand mask's dilation for outside_fraction and the blacking out, times the "
-                              "landmarks' extent", default=0.03)
+    blackout: bool = _doc("the network sees only the hand: pixels off the hand mask (dilated by blackout_margin) "
+                          "are blacked out in its crops (a skin-coloured ball beside the hand is otherwise read "
+                          "as its thumb); false = the crop as the camera saw it", default=True)
+    blackout_margin: float = _doc("the hand mask's dilation before the blacking out, times the mask's extent (the "
+                                  "longer side of its box; on the robust suite's frames 0.15 and 0.3 did alike, "
+                                  "0.3 kept the model hand's presence at 0.9)", default=0.3)
     lift_window_m: float = _doc("radius around each landmark searched for the nearest hand surface, metres",
                                 default=0.012)
     ik_iterations: int = _doc("Levenberg-Marquardt steps of the inverse kinematics", default=25)
@@ -265,8 +266,8 @@ class LandmarksConfig:
                                    "a short search each, the best kept (off: the open palm facing the camera, both "
                                    "axis directions)", default=True)
     blob_rolls: int = _doc("without landmarks, the blob's start poses are rolled about the hand's long axis by "
-                           "this many evenly spaced angles (6: every 60 degrees, palm towards and away included)",
-                           default=6)
+                           "this many evenly spaced angles (8: every 45 degrees, palm towards and away and both "
+                           "edge-on views included; 6 missed the edge-on hand of side-view-dim-static)", default=8)
     blob_generations: int = _doc("without landmarks, generations of the short search per start orientation",
                                  default=5)
 
@@ -403,8 +404,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),
         (0 <= cfg.landmarks.min_presence <= 1, "landmarks.min_presence", "must be in [0, 1]"),
         (cfg.landmarks.crop_scale >= 1, "landmarks.crop_scale", "must be >= 1"),
-        (0 <= cfg.landmarks.outside_fraction <= 1 and cfg.landmarks.mask_margin >= 0, "landmarks.outside_fraction",
-         "outside_fraction must be in [0, 1] and mask_margin >= 0"),
+        (cfg.landmarks.blackout_margin >= 0, "landmarks.blackout_margin", "must be >= 0"),
         (cfg.landmarks.lift_window_m > 0, "landmarks.lift_window_m", "must be > 0"),
         (cfg.landmarks.ik_iterations >= 1 and cfg.landmarks.init_variants >= 1
          and cfg.landmarks.init_generations >= 1 and cfg.landmarks.blob_generations >= 1

@@ -105,7 +105,7 @@ def test_a_flipped_initial_guess_is_corrected_with_landmarks():
 @needs_model
 def test_without_landmarks_the_start_is_searched_from_many_orientations():
     """With landmarks.blob_orientations and no landmarks (presence never reaches min_presence = 1), the
-    first frame is searched from twelve orientations at the blob and still lands on the hand (status 2,
+    first frame is searched from sixteen orientations (2 axis directions x 8 rolls) at the blob and still lands on the hand (status 2,
     < 20 mm)."""
     from handtrack_cli.config import Config
     from handtrack_cli.io import Session, read_ground_truth
@@ -118,7 +118,7 @@ def test_without_landmarks_the_start_is_searched_from_many_orientations():
     with Tracker(cfg, s.size, s.intrinsics) as tracker:
         frame = s.read(0)
         obs = tracker.segmenter.observe(frame, s.intrinsics)
-        assert len(tracker.orientation_poses(obs)) == 12
+        assert len(tracker.orientation_poses(obs)) == 16
         result = tracker.track(frame)
     assert result.status == 2 and tracker.hand_estimate == {}
     assert np.linalg.norm(result.keypoints - truth, axis=1).mean() < 0.02

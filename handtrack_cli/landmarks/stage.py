@@ -1,11 +1,11 @@
 """The landmark stage of the tracker: one frame's landmarks, lifted, and the poses they suggest.
 
-Per frame, :meth:`LandmarkStage.observe` crops the hand (from the previous
+Per frame, :meth:`LandmarkStage.observe` blacks out everything off the
+observation's hand mask (dilated; a skin-coloured ball beside the hand is
+otherwise read as its thumb), crops the hand (from the previous
 frame's landmarks when they were confident, else from the observation's skin
 blob, both directions of its axis), runs the network, keeps the crop with
-the highest presence (once more on the same crop with everything off the
-hand mask blacked out when too many landmarks fall off the mask: a
-skin-coloured ball beside the hand read as its thumb), lifts the landmarks by the frame's depth and returns
+the highest presence, lifts the landmarks by the frame's depth and returns
 :class:`FrameLandmarks` (landmarks, presence, handedness, lifted 3D points,
 the weights of the landmark term and the hand's size in pixels).
 :meth:`LandmarkStage.initial_poses` fits the hand model to the lifted
@@ -66,14 +66,18 @@ class FrameLandmarks:
         return self.found and int(np.isfinite(self.points_m).all(axis=1).sum()) >= MIN_LIFTED
 
 
-def off_mask_fraction(uv: np.ndarray, mask: np.ndarray) -> float:
-    """The fraction of landmarks ``uv`` (21, 2) pixels that fall outside ``mask`` (H, W) bool or the image."""
+def blacked_out(rgb: np.ndarray, mask: np.ndarray, margin: float) -> np.ndarray:
+    """``rgb`` (H, W, 3) uint8 with every pixel farther than ``margin`` times the extent of ``mask``
+    (H, W) bool (the longer side of its box, pixels) from the mask set to black."""
     h, w = mask.shape
-    u, v = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    on = np.zeros(len(uv), dtype=bool)
-    on[inside] = mask[v[inside], u[inside]]
-    return float(1.0 - on.mean())
+    vs, us = np.nonzero(mask)
+    r = int(np.ceil(margin * max(np.ptp(us), np.ptp(vs))))
+    box = (slice(max(0, int(vs.min()) - r), min(h, int(vs.max()) + r + 1)),
+           slice(max(0, int(us.min()) - r), min(w, int(us.max()) + r + 1)))
+    near = cv2.distanceTransform((~mask[box]).view(np.uint8), cv2.DIST_L2, 3) <= r
+    out = np.zeros_like(rgb)
+    out[box] = np.where(near[..., None], rgb[box], 0)
+    return out
 
 
 class LandmarkStage:
@@ -105,6 +109,8 @@ class LandmarkStage:
         if rgb is None:  # a depth-only session: nothing for the network to see
             return None
         lm = None
+        if c.blackout and mask is not None and mask.any():
+            rgb = blacked_out(rgb, mask, c.blackout_margin)
         previous = hint_uv if hint_uv is not None else self.previous_uv
         if previous is not None and np.isfinite(previous).all():
             lm = self.network.detect(rgb, [crop_from_landmarks(previous, c.crop_scale)])
@@ -116,8 +122,6 @@ class LandmarkStage:
             self.previous_uv = None
             return None
         lm = lm.best()
-        if mask is not None and mask.any() and c.outside_fraction < 1:
-            lm = self._on_the_mask(rgb, mask, lm)
         uv, presence = lm.uv[0], float(lm.presence[0])
         found = presence >= c.min_presence
         self.previous_uv = uv if found else None
@@ -128,20 +132,6 @@ class LandmarkStage:
         weights = presence * KEYPOINT_WEIGHTS if found else np.zeros(21)
         return FrameLandmarks(uv, presence, float(lm.right[0]), points, measured, lm.world_m[0], found, weights,
                               size_px)
-
-    def _on_the_mask(self, rgb: np.ndarray, mask: np.ndarray, lm):
-        """``lm`` (B = 1), or the network's answer on the same crop with everything off the hand ``mask``
-        (dilated) blacked out when ``lm`` has more than ``outside_fraction`` of its landmarks off the mask
-        and the masked answer has fewer (a distractor beside the hand taken for a finger)."""
-        c = self.cfg
-        r = int(np.ceil(c.mask_margin * float(np.ptp(lm.uv[0], axis=0).max())))
-        k = 2 * r + 1
-        near = cv2.dilate(mask.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))).view(bool)
-        off = off_mask_fraction(lm.uv[0], near)
-        if off <= c.outside_fraction:
-            return lm
-        masked = self.network.detect(np.where(near[..., None], rgb, 0).astype(np.uint8), lm.crops)
-        return masked if off_mask_fraction(masked.uv[0], near) < off else lm
 
     def initial_poses(self, model, flm: FrameLandmarks, fit_scale: bool = False
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -22,7 +22,8 @@ hand from depth:
    and each part is judged on its own. The nearest hand-sized piece that
    does not touch the image border wins (else the nearest of the others);
    when tracking, the one nearest the previous hand centre, within
-   ``track_gate_m``. Parts of the same hand that depth jumps
+   ``track_gate_m`` (and, when no hand-sized one is there, the too large
+   piece at the previous hand rather than another blob). Parts of the same hand that depth jumps
    split off (curled fingers in front of the palm) rejoin it (``regrow_*``),
    and pixels without depth inside its silhouette are filled in
    (``fill_holes_px``).
@@ -45,6 +46,10 @@ import numpy as np
 
 #: Holes of at most this many pixels inside a blob are sensor speckle (pixels without depth), pixels.
 SPECKLE_PX = 6
+
+#: When tracking, a piece at the previous hand too large for a hand is still followed up to this many
+#: times ``max_area_m2`` (the hand overlapping a face at its own depth).
+HELD_AREA = 2.0
 
 #: Half of the 8 neighbour offsets (dy, dx); each pair of neighbours is visited once, both ways.
 _FORWARD = ((0, 1), (1, -1), (1, 0), (1, 1))
@@ -437,16 +442,23 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
                 found.append(part_q)
     details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near", "edge")} for f in found]
     good = [f for f in found if f["ok"]]
-    if not good:
-        return HandCandidate(none, False, blobs=len(big), details=details,
-                             reason="no hand-sized depth blob (area or length out of bounds)")
     good.sort(key=lambda f: (f["edge"], f["near"]))
-    chosen = good[0]  # the nearest of those inside the image (a hand leaves the picture seldom; an arm, a body do)
+    chosen = None
     if prev is not None:
-        dist = [float(np.linalg.norm(f["centre"] - prev)) for f in good]
-        i = int(np.argmin(dist))
-        if dist[i] <= cfg.track_gate_m:
-            chosen = good[i]
+        def dist(f):
+            return float(np.linalg.norm(f["centre"] - prev))
+
+        gated = [f for f in good if dist(f) <= cfg.track_gate_m]
+        # else the piece at the previous hand even when it is too large (the hand merged with a face it
+        # overlaps): followed rather than a jump to another hand-sized blob (the person's other hand)
+        held = [f for f in found if dist(f) <= cfg.track_gate_m and f["area"] <= HELD_AREA * cfg.max_area_m2]
+        if gated or held:
+            chosen = min(gated or held, key=dist)
+    if chosen is None:
+        if not good:
+            return HandCandidate(none, False, blobs=len(big), details=details,
+                                 reason="no hand-sized depth blob (area or length out of bounds)")
+        chosen = good[0]  # the nearest of those inside the image (a hand seldom leaves the picture; an arm does)
     mask = none.copy()
     mask[chosen["ys"], chosen["xs"]] = True
     grown = _regrow(mask, chosen, d, valid, intrinsics, cfg)

@@ -344,13 +344,14 @@ class Tracker:
                                    flm=flm)
             if self._lost(swarm, obs, flm):
                 retry = self._initialise(obs, rng, flm)
-                if retry.best_score < swarm.best_score:
+                # the depth decides (F, without the landmark term): landmarks that are wrong but confident
+                # (an edge-on hand) must not pull a good fit away from the depth
+                if self._depth_score(retry) < self._depth_score(swarm):
                     swarm, status = retry, STATUS_REINITIALISED
         pose = swarm.best.astype(np.float32)
         kp = self.model.forward(pose.astype(np.float64)).keypoints[0]
-        energy, score = swarm.best_detail, swarm.best_score  # as the search scored the chosen hypothesis
-        if self.landmarks is not None:  # the row's score is F (formats.md 2), without lambda_4 E_lm
-            score = float(self.objective.score(energy[None])[0])
+        energy = swarm.best_detail  # as the search scored the chosen hypothesis
+        score = self._depth_score(swarm)  # the row's score is F (formats.md 2), without lambda_4 E_lm
         self.before = self.previous if status == STATUS_TRACKED else None
         self.previous = pose
         elapsed = time.perf_counter() - t_opt
@@ -413,13 +414,17 @@ class Tracker:
 
         return self.pso.run(initial, score, rng, generations)
 
+    def _depth_score(self, swarm: Swarm) -> float:
+        """F of the swarm's best hypothesis (eq. 3.27, without lambda_4 E_lm); without landmarks its score."""
+        if self.landmarks is None:
+            return swarm.best_score
+        return float(self.objective.score(swarm.best_detail[None])[0])
+
     def _lost(self, swarm: Swarm, obs: Observation, flm: FrameLandmarks | None = None) -> bool:
         """Lost by the thesis-era tests (:func:`track_lost`); with landmarks also when the model's
         keypoints are far from confident landmarks or F jumped against the last frames."""
         kp = self.model.forward(swarm.best).keypoints[0]
-        f = swarm.best_score
-        if self.landmarks is not None:
-            f = float(self.objective.score(swarm.best_detail[None])[0])  # F without the landmark term
+        f = self._depth_score(swarm)
         if track_lost(f, self.hand_centre(kp), obs.centroid_m, self.cfg.tracking):
             return True
         if self.landmarks is None:
