@@ -258,6 +258,13 @@ class LandmarksConfig:
                               default=0.5)
     scale_frames: int = _doc("frames whose landmark fits are combined (median) into the hand's scale",
                              default=5)
+    scale_refine_range: float = _doc("once the landmarks' scale is final, the depth refines it: the factor in "
+                                     "[1 - this, 1 + this] whose short search on that frame gives the lowest F "
+                                     "(the network's landmarks sit towards the wrist on some hands, which reads "
+                                     "them 2-6 % small); 0 = the landmarks' scale as it is", default=0.1)
+    scale_refine_steps: int = _doc("evenly spaced factors tried by the refinement of the scale", default=11)
+    scale_refine_generations: int = _doc("generations of each factor's search (pso.particles particles)",
+                                         default=8)
     loss_distance: float = _doc("lost when the median distance of the model's projected keypoints to "
                                 "confident landmarks exceeds this fraction of the hand's size", default=0.15)
     loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
@@ -411,6 +418,9 @@ def _validate(cfg: Config) -> Config:
          and cfg.landmarks.blob_rolls >= 1,
          "landmarks.ik_iterations", "iterations, variants, generations and rolls must be >= 1"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),
+        (0 <= cfg.landmarks.scale_refine_range < 1 and cfg.landmarks.scale_refine_steps >= 1
+         and cfg.landmarks.scale_refine_generations >= 0, "landmarks.scale_refine_range",
+         "scale_refine_range must be in [0, 1), scale_refine_steps >= 1, scale_refine_generations >= 0"),
         (cfg.landmarks.loss_distance > 0 and cfg.landmarks.loss_score_jump >= 0, "landmarks.loss_distance",
          "loss_distance must be > 0 and loss_score_jump >= 0"),
     ]

@@ -163,9 +163,10 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
     assert resumed.attrs["config"] == part.attrs["config"]
 
 
-@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("k", [1, 3, 5])
 def test_resume_of_a_file_cut_to_its_first_rows(session, full, tmp_path, k):
-    """The first k rows of a full run, written by PosesWriter into a new file, then --resume."""
+    """The first k rows of a full run, written by PosesWriter into a new file, then --resume (k = 5: after
+    the hand's scale was learned from the landmarks and refined by the depth, both replayed)."""
     done = read_poses(full)
     cut = tmp_path / f"first{k}.h5"
     attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}

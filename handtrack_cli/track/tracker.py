@@ -199,6 +199,7 @@ class Tracker:
         self.handedness_known = cfg.hand.handedness != "auto" or self.landmarks is None or model is not None
         self.scale_known = not cfg.hand.estimate_scale or self.landmarks is None or model is not None
         self.scale_estimate = ScaleEstimate(frames=lc.scale_frames)
+        self._refine_scale_pending = False  # the landmarks' scale just became final: the depth refines it
         self.hand_estimate: dict = {}  # what was learned about the hand from the data (poses.h5 attribute)
         self.hand_changed = False  # set when the model changed; the caller records it and clears the flag
         self._recent_f: deque = deque(maxlen=10)  # F of the last tracked frames (loss by a score jump)
@@ -241,6 +242,12 @@ class Tracker:
             for frame, value in estimate.get("scale_history", []):
                 if frame <= last_frame:
                     self._add_scale(int(frame), float(value))
+        refined = estimate.get("scale_refined")
+        if self._refine_scale_pending and refined is not None and refined[0] <= last_frame:
+            self._refine_scale_pending = False
+            self.hand_estimate.update(hand_scale=float(refined[1]), scale_refined=refined,
+                                      scale_landmarks=estimate.get("scale_landmarks"))
+            self.set_hand(hand_scale=float(refined[1]))
         self.hand_changed = False
 
     def hand_attributes(self) -> dict[str, str]:
@@ -281,6 +288,7 @@ class Tracker:
             self.set_hand(hand_scale=median)
         self.hand_changed = True
         self.scale_known = self.scale_estimate.final
+        self._refine_scale_pending = self.scale_known and self.cfg.landmarks.scale_refine_range > 0
 
     # -- state carried between frames --
     def resume_from(self, pose: np.ndarray | None, before: np.ndarray | None = None,
@@ -348,6 +356,8 @@ class Tracker:
                 # (an edge-on hand) must not pull a good fit away from the depth
                 if self._depth_score(retry) < self._depth_score(swarm):
                     swarm, status = retry, STATUS_REINITIALISED
+        if self._refine_scale_pending:
+            swarm = self._refine_scale(swarm, obs, rng, flm, frame.index)
         pose = swarm.best.astype(np.float32)
         kp = self.model.forward(pose.astype(np.float64)).keypoints[0]
         energy = swarm.best_detail  # as the search scored the chosen hypothesis
@@ -413,6 +423,30 @@ class Tracker:
             return f, energies
 
         return self.pso.run(initial, score, rng, generations)
+
+    def _refine_scale(self, swarm: Swarm, obs: Observation, rng: np.random.Generator,
+                      flm: FrameLandmarks | None, frame_index: int) -> Swarm:
+        """The landmarks' final scale refined by the depth: for each factor of
+        ``landmarks.scale_refine_range`` / ``scale_refine_steps``, a short search from this frame's pose with
+        the model at that scale; the model keeps the scale whose search reached the lowest F (without the
+        landmark term), and that search's swarm is the frame's result. Recorded in ``hand_estimate``
+        (``scale_landmarks``, ``scale_refined`` = [frame, scale]) and replayed on ``--resume``."""
+        lc = self.cfg.landmarks
+        self._refine_scale_pending = False
+        base = self.model.hand_scale
+        best, best_scale = swarm, base
+        start = swarm.best.astype(np.float32)
+        for factor in np.linspace(1.0 - lc.scale_refine_range, 1.0 + lc.scale_refine_range, lc.scale_refine_steps):
+            self.set_hand(hand_scale=base * float(factor))
+            trial = self._optimise(self._seed_swarm(start, rng), obs, rng, generations=lc.scale_refine_generations,
+                                   flm=flm)
+            if self._depth_score(trial) < self._depth_score(best):
+                best, best_scale = trial, self.model.hand_scale
+        self.set_hand(hand_scale=best_scale)
+        self.hand_estimate.update(hand_scale=best_scale, scale_landmarks=base,
+                                  scale_refined=[int(frame_index), best_scale])
+        log.debug("hand scale %.3f from the landmarks, %.3f refined by the depth", base, best_scale)
+        return best
 
     def _depth_score(self, swarm: Swarm) -> float:
         """F of the swarm's best hypothesis (eq. 3.27, without lambda_4 E_lm); without landmarks its score."""
