@@ -24,6 +24,7 @@ from handtrack_cli.observe import (
     Segmenter,
     SkinModel,
     colours_of_class,
+    median_filtered,
 )
 
 H, W = 120, 160
@@ -212,3 +213,13 @@ def test_observe_on_random_frames_never_raises(seed):
     obs = Segmenter(MODEL).observe(Frame(0, rgb, depth), K, np.array([0.0, 0.0, 0.6]))
     assert obs.mask.shape == (H, W) and obs.depth_mm.dtype == np.float32
     assert (obs.depth_mm[~obs.mask] == 0).all()
+
+
+@pytest.mark.parametrize("ksize", [1, 5, 7])
+def test_the_median_filter_of_a_box_is_that_box_of_the_whole_frame_filter(ksize):
+    """median_filtered on a box (inside the image or on its border) gives, pixel for pixel, that box of
+    the whole frame's median filter."""
+    rgb = np.random.default_rng(3).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    whole = median_filtered(rgb, ksize)
+    for box in [(slice(20, 70), slice(30, 100)), (slice(0, 40), slice(120, W)), (slice(0, H), slice(0, W))]:
+        assert np.array_equal(median_filtered(rgb, ksize, box), whole[box])

@@ -10,6 +10,7 @@ from .segment import (
     Observation,
     Segmenter,
     colours_of_class,
+    median_filtered,
     robust_centre,
     synthetic_frame,
 )
@@ -73,6 +74,7 @@ __all__ = [
     "detect_format",
     "evaluate",
     "hysteresis",
+    "median_filtered",
     "model_from_histogram",
     "open_dataset",
     "plot_histogram",

@@ -22,7 +22,8 @@ image, a body or a table is never the hand, and a colour cast does not lose it:
    blobs, the nearest hand-sized one, the arm cut at the wrist from its width
    profile, the previous hand preferred) and the working range from it,
    bounded by [z_Tmin, z_Tmax];
-2. ``skin``: the skin model adapted to the session from the candidate's
+2. ``preprocess`` and ``skin``: the median filter (in the candidate's box only,
+   where skin matters) and the skin model adapted to the session from the candidate's
    pixels (:class:`~handtrack_cli.observe.skin_adapt.AdaptiveSkin`), blended
    with the prior; strong / weak classes and hysteresis as above;
 3. S_O = the candidate's skin pixels (skin refines the silhouette: a sleeve,
@@ -127,6 +128,24 @@ def _box_around(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
             slice(max(0, int(cols[0]) - pad), min(w, int(cols[-1]) + pad + 1)))
 
 
+def median_filtered(rgb: np.ndarray, ksize: int, box: tuple[slice, slice] | None = None) -> np.ndarray:
+    """The ``ksize`` x ``ksize`` median filter of ``rgb`` (H, W, 3) uint8 (thesis 3.1; none when ksize <= 1),
+    of the whole frame or only of its ``box`` (row, column slices; returned box-sized). The box is filtered
+    with its surroundings, so its pixels are those of the whole frame's filter."""
+    if box is None:
+        rgb = np.ascontiguousarray(rgb)
+        return cv2.medianBlur(rgb, ksize) if ksize > 1 else rgb
+    if ksize <= 1:
+        return np.ascontiguousarray(rgb[box])
+    h, w = rgb.shape[:2]
+    r = ksize // 2
+    (rows, cols) = box
+    y0, y1 = max(0, rows.start - r), min(h, rows.stop + r)
+    x0, x1 = max(0, cols.start - r), min(w, cols.stop + r)
+    out = cv2.medianBlur(np.ascontiguousarray(rgb[y0:y1, x0:x1]), ksize)
+    return out[rows.start - y0:rows.stop - y0, cols.start - x0:cols.stop - x0]
+
+
 def robust_centre(points: np.ndarray) -> np.ndarray | None:
     """Per-coordinate median (3,) of camera-frame points (n, 3), or None when n = 0."""
     return None if len(points) == 0 else np.median(points, axis=0)
@@ -179,9 +198,7 @@ class Segmenter:
         cfg = self.cfg
         clock = StageTimer(("preprocess", "skin", "isolate"))
         with clock("preprocess"):
-            rgb = np.ascontiguousarray(frame.rgb)
-            if cfg.median_ksize > 1:
-                rgb = cv2.medianBlur(rgb, cfg.median_ksize)
+            rgb = median_filtered(frame.rgb, cfg.median_ksize)
         with clock("skin"):
             classes = self.skin_model.classify(rgb)
         with clock("isolate"):
@@ -198,25 +215,24 @@ class Segmenter:
         rgb = None
         depth = frame.depth
         h, w = depth.shape
-        with clock("preprocess"):
-            if use_skin:
-                rgb = np.ascontiguousarray(frame.rgb)
-                if cfg.median_ksize > 1:
-                    rgb = cv2.medianBlur(rgb, cfg.median_ksize)
         with clock("isolate"):
             cand = hand_candidate(depth, intrinsics, self.candidate_cfg, (cfg.depth_min_m, cfg.depth_max_m),
                                   previous_centre_m)
-        box = None
+        # skin matters only around the candidate: filtered and classified in its box (the skin-blob
+        # fallback, without a candidate, looks at the whole frame)
+        box = _box_around(cand.mask, self._dilate_radius + SKIN_BOX_PAD_PX) if cand.found else None
+        with clock("preprocess"):
+            if use_skin:
+                rgb = median_filtered(frame.rgb, cfg.median_ksize, box)
         with clock("skin"):
             classes = np.zeros((h, w), np.uint8)
             if use_skin:
                 classify = self.adaptive.classify if self.adapt_cfg.enabled else self.skin_model.classify
-                if cand.found:  # skin matters only around the candidate: classified in its box
-                    box = _box_around(cand.mask, self._dilate_radius + SKIN_BOX_PAD_PX)
+                if box is not None:
                     if self.adapt_cfg.enabled:
-                        self.adaptive.update(rgb[box], cand.mask[box])
-                    classes[box] = classify(rgb[box])
-                else:  # the skin-blob fallback looks at the whole frame
+                        self.adaptive.update(rgb, cand.mask[box])
+                    classes[box] = classify(rgb)
+                else:
                     classes = classify(rgb)
         with clock("isolate"):
             if not cand.found:
@@ -235,31 +251,40 @@ class Segmenter:
                         previous, use_skin: bool, box) -> Observation:
         cfg = self.cfg
         h, w = depth.shape
-        mask, colour = cand.mask, "depth"
+        # everything below runs in the candidate's bounding box ``win`` (S_O and D_O are empty outside it)
+        win = _box_around(cand.mask, 0)
+        y0, x0 = win[0].start, win[1].start
+        mask, colour = cand.mask[win], "depth"
+        d = depth[win]
         if use_skin:
             skin = np.zeros((h, w), dtype=bool)
             skin[box] = hysteresis(classes[box], self._dilate_radius)
+            skin = skin[win]
             if not cfg.mask_dilated:
-                skin &= classes != 0
+                skin &= classes[win] != 0
             refined = mask & skin
             if refined.sum() >= cfg.min_skin_fraction * mask.sum():
                 mask, colour = refined, "refined"
         lo_mm, hi_mm = 1000.0 * cand.range_m[0], 1000.0 * cand.range_m[1]
-        sel = mask & (depth >= lo_mm) & (depth <= hi_mm)
+        sel = mask & (d >= lo_mm) & (d <= hi_mm)
         vs, us = np.nonzero(sel)
-        points = intrinsics.backproject(us, vs, depth[vs, us] * 0.001)
+        points = intrinsics.backproject(us + x0, vs + y0, d[vs, us] * 0.001)
         if previous is not None and len(points):
             near = np.linalg.norm(points - np.asarray(previous, dtype=np.float64).reshape(3), axis=1) \
                 <= cfg.hand_radius_m
             if not near.all():
                 sel[vs[~near], us[~near]] = False
                 points = points[near]
-        depth_mm = np.where(sel, depth, 0).astype(np.float32)
+        depth_mm = np.zeros((h, w), np.float32)
+        depth_mm[win] = np.where(sel, d, 0)
         mv, mu = np.nonzero(mask)
+        mv, mu = mv + y0, mu + x0
         bbox = (int(mu.min()), int(mv.min()), int(mu.max()) + 1, int(mv.max()) + 1)
         centroid_uv = np.array([mu.mean(), mv.mean()])
+        full = np.zeros((h, w), dtype=bool)
+        full[win] = mask
         found = len(points) > 0
-        return Observation(classes, mask, depth_mm, found, robust_centre(points) if found else None, centroid_uv,
+        return Observation(classes, full, depth_mm, found, robust_centre(points) if found else None, centroid_uv,
                            bbox, blobs=cand.blobs, reason="" if found else "no valid depth in range on the hand",
                            candidate=cand.mask, range_m=cand.range_m, colour=colour)
 
