@@ -77,6 +77,44 @@ def test_handedness_score_tells_left_from_right(rendered):
     assert _detect(net, *rendered["left"][:2]).right[0] < 0.5
 
 
+def test_blacked_out_keeps_the_hand_and_a_margin_only():
+    """blacked_out keeps the pixels within margin x the mask's extent of the mask and blacks out the rest."""
+    from handtrack_cli.landmarks.stage import blacked_out
+
+    rgb = np.full((120, 160, 3), 200, np.uint8)
+    mask = np.zeros((120, 160), bool)
+    mask[40:80, 60:100] = True  # extent 39 px: margin 0.25 -> 10 px
+    out = blacked_out(rgb, mask, 0.25)
+    assert (out[mask] == 200).all()
+    assert (out[40:80, 51] == 200).all() and (out[40:80, 49] == 0).all()  # 9 px kept, 11 px blacked out
+    assert (out[:20] == 0).all() and (out[:, :40] == 0).all()
+
+
+@needs_model
+def test_a_skin_ball_beside_the_hand_is_not_read_as_its_thumb(tmp_path):
+    """On the first frame of the robust suite's bare-forearm-face-behind (a left hand, a skin-coloured ball
+    beside it) the network sees only the hand mask and puts its landmarks on the hand (median under 9 px);
+    shown the whole crop it reads the ball as the thumb (median over 40 px)."""
+    from handtrack_cli.bench.robust import ROBUST_SUITE, make_robust_sequence
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.landmarks.stage import LandmarkStage
+    from handtrack_cli.observe import Segmenter
+
+    seq = next(q for q in ROBUST_SUITE if q.name == "bare-forearm-face-behind")
+    s = Session(make_robust_sequence(tmp_path, seq, frames=2))
+    frame = s.read(0)
+    uv = s.intrinsics.project(read_ground_truth(s.ground_truth_path).keypoints[0])
+    median = {}
+    for blackout in (True, False):
+        cfg = Config().override({"landmarks.blackout": blackout})
+        obs = Segmenter.from_config(cfg).observe(frame, s.intrinsics)
+        flm = LandmarkStage(cfg.landmarks, s.intrinsics).observe(frame.rgb, frame.depth, obs.mask, 0.19)
+        assert flm is not None and flm.found
+        median[blackout] = float(np.median(np.linalg.norm(flm.uv - uv, axis=1)))
+    assert median[True] < 9.0 and median[False] > 40.0, median
+
+
 def test_crop_maps_crop_pixels_onto_the_image():
     """A rotated crop's affine map sends the crop's centre to its centre and its up direction onto the
     image direction (sin a, -cos a), scaled by side / 224."""

@@ -140,6 +140,21 @@ def test_nearest_hand_sized_blob_unless_tracking_prefers_the_previous_hand():
     assert not tracked.mask[150:].any()
 
 
+def test_when_tracking_the_hand_merged_with_a_face_is_followed_not_the_other_hand():
+    """A palm overlapping a face at its own depth (one blob, too wide for a hand, no neck) and a hand-sized
+    blob elsewhere: a fresh start takes the other blob, tracking keeps the blob at the previous hand."""
+    depth = np.full((H, W), 2500, np.uint16)
+    cv2.ellipse(depth, (90, 130), (_px(0.045, 0.5), _px(0.06, 0.5)), 0, 0, 360, 500, -1)  # the palm
+    cv2.circle(depth, (90 + _px(0.06, 0.5), 110), _px(0.075, 0.5), 505, -1)                 # a face behind it
+    cv2.ellipse(depth, (260, 70), (_px(0.045, 0.6), _px(0.07, 0.6)), 0, 0, 360, 600, -1)   # the other hand
+    seg = segmenter(isolation="depth")
+    fresh = seg.observe(Frame(0, None, depth), K)
+    assert fresh.hand_found and abs(fresh.centroid_uv[0] - 260) < 5
+    palm = K.backproject(90, 130, 0.5)
+    tracked = seg.observe(Frame(1, None, depth), K, palm)
+    assert tracked.hand_found and tracked.mask[130, 90] and not tracked.mask[70, 260]
+
+
 def test_egocentric_range_hand_at_30_cm():
     """A hand 0.3 m from the camera is found when the configured range is the egocentric 0.25-0.45 m."""
     rgb, depth, truth = hand_scene(hand_z=0.3, face_z=0.4, face_touches=False)

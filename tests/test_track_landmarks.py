@@ -76,6 +76,24 @@ def test_auto_hand_picks_left_for_a_left_hand(tmp_path):
 
 
 @needs_model
+def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
+    """On the model hand at scale 1.05, which the landmarks read about 7 % small, the depth's refinement of
+    the scale (recorded in poses.h5's hand_estimate) lands within 2 % of the truth."""
+    from handtrack_cli.io import read_poses
+    from handtrack_cli.synth import synthesize
+
+    session = tmp_path / "big"
+    synthesize(session, "static", 6, seed=7, hand_scale=1.05)
+    out = tmp_path / "big.h5"
+    r = _handtrack("-q", "track", session, "-o", out, "--workers", 1)
+    assert r.returncode == 0, r.stderr
+    learned = json.loads(read_poses(out).attrs["hand_estimate"])
+    frame, refined = learned["scale_refined"]
+    assert frame <= 5 and learned["hand_scale"] == refined
+    assert abs(refined - 1.05) < 0.02 < abs(learned["scale_landmarks"] - 1.05), learned
+
+
+@needs_model
 def test_a_flipped_initial_guess_is_corrected_with_landmarks():
     """Started from the true pose turned palm-away (a wrong basin the depth terms alone keep), the tracker
     with landmarks detects the loss and re-initialises from the landmarks (status 2, error < 15 mm);
