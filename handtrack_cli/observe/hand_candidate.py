@@ -221,6 +221,15 @@ def _pixel_area_m2(z_m: np.ndarray, intrinsics) -> np.ndarray:
     return z_m * z_m / (intrinsics.fx * intrinsics.fy)
 
 
+def _groups(label: np.ndarray, n: int, ys: np.ndarray, xs: np.ndarray, z: np.ndarray, intrinsics, cfg):
+    """For each label 1 .. n - 1 of points (``label`` (p,) int, pixels ``ys``, ``xs``, depths ``z`` metres)
+    with enough pixels and area to be a hand: ``(selection (p,) bool, ys, xs, z of the group)``."""
+    for j in range(1, n):
+        sel = label == j
+        if int(sel.sum()) >= 20 and float(_pixel_area_m2(z[sel], intrinsics).sum()) >= cfg.min_area_m2:
+            yield sel, ys[sel], xs[sel], z[sel]
+
+
 def _hand_sized(ys, xs, z, pts, intrinsics, cfg) -> tuple[bool, float, float]:
     """Whether pixels ``ys``, ``xs`` at depths ``z`` (m), points ``pts`` (n, 3) m, are hand-sized: area
     and diagonal (metres) within the bounds, and no disc inside them wider than a palm (a face, a torso
@@ -415,29 +424,20 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
         crop[ys[sel] - y0, xs[sel] - x0] = d[ys[sel], xs[sel]]
         m, pieces = depth_components(crop, crop > 0, 1000.0 * cfg.jump_m)
         piece = pieces[ys - y0, xs - x0]
-        for j in range(1, m):
-            pick = piece == j
-            if int(pick.sum()) < 20 or float(_pixel_area_m2(z[pick], intrinsics).sum()) < cfg.min_area_m2:
-                continue
-            assessed = _assess(ys[pick], xs[pick], z[pick], int(k), intrinsics, cfg, shape, offset)
+        for _, py, px, pz in _groups(piece, m, ys, xs, z, intrinsics, cfg):
+            assessed = _assess(py, px, pz, int(k), intrinsics, cfg, shape, offset)
             if assessed["ok"] or cfg.neck_radius_m <= 0:
                 found.append(assessed)
                 continue
             # Too large for a hand: a hand touching a face (or anything at its depth) is split at the neck.
-            py, px, pz = ys[pick], xs[pick], z[pick]
             sub = np.zeros_like(crop, dtype=bool)
             sub[py - y0, px - x0] = True
-            r_px = cfg.neck_radius_m * intrinsics.fx / float(np.median(pz))
-            n_parts, parts = split_at_necks(sub, r_px)
+            n_parts, parts = split_at_necks(sub, cfg.neck_radius_m * intrinsics.fx / float(np.median(pz)))
             if n_parts <= 2:
                 found.append(assessed)
                 continue
-            part = parts[py - y0, px - x0]
-            for q in range(1, n_parts):
-                sel_q = part == q
-                if int(sel_q.sum()) < 20 or float(_pixel_area_m2(pz[sel_q], intrinsics).sum()) < cfg.min_area_m2:
-                    continue
-                part_q = _assess(py[sel_q], px[sel_q], pz[sel_q], int(k), intrinsics, cfg, shape, offset)
+            for sel_q, qy, qx, qz in _groups(parts[py - y0, px - x0], n_parts, py, px, pz, intrinsics, cfg):
+                part_q = _assess(qy, qx, qz, int(k), intrinsics, cfg, shape, offset)
                 part_q["others"] = (py[~sel_q], px[~sel_q])  # what it was split from (see _regrow)
                 found.append(part_q)
     details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near", "edge")} for f in found]
