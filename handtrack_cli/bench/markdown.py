@@ -43,7 +43,8 @@ def accuracy_markdown(result: dict, plot: str | None = None) -> str:
     by = {(r["motion"], r["seed"], r["hand_scale"], r["budget"]): r for r in runs}
     head = " | ".join(f"{_budget_label(b)} mean / tips / <=20 mm" for b in budgets)
     lines = [f"{len(seqs)} synthetic sequences of {result['frames']} frames (640x480, Kinect noise; "
-             "`handtrack synth`), each tracked with the hand model scaled like the synthetic hand. Mean "
+             "`handtrack synth`), each tracked with the hand model scaled like the synthetic hand as the start "
+             "of the tracker's own scale estimate (`--hand-scale auto`, the default). Mean "
              "21-keypoint error and fingertip error in mm, and the fraction of frames whose worst keypoint "
              "is within 20 mm.", "", f"| motion | seed | hand scale | {head} |",
              "|---|---|---|" + "---|" * len(budgets)]

@@ -350,7 +350,8 @@ def robust_markdown(result: dict, plot: str | None = None) -> str:
              "`synth --hand-shape random --scene random`, seeds below). Each cell: mean 21-keypoint error (mm) / "
              "fingertip mean (mm) / % of all frames whose largest keypoint error is < 50 mm (a frame without an "
              "estimate counts as a failure) / % frames tracked / frames/s. Errors are over the frames a method "
-             "reports. The tracker is told the hand's side and measured length (scale), nothing else.", "",
+             "reports. The tracker is told the hand's side and, as the start of its own scale estimate, the "
+             "measured length (scale); nothing else.", "",
              f"| sequence | motion | seed | {' | '.join(cols)} |", "|---|---|---|" + "---|" * len(cols)]
     for s in result["sequences"]:
         cells = " | ".join(_cell(by.get((s["name"], c))) for c in cols)
