@@ -261,7 +261,7 @@ class LandmarksConfig:
     scale_refine_range: float = _doc("once the landmarks' scale is final, the depth refines it: the factor in "
                                      "[1 - this, 1 + this] whose short search on that frame gives the lowest F "
                                      "(the network's landmarks sit towards the wrist on some hands, which reads "
-                                     "them 2-6 % small); 0 = the landmarks' scale as it is", default=0.1)
+                                     "them 2-7 % small); 0 = the landmarks' scale as it is", default=0.1)
     scale_refine_steps: int = _doc("evenly spaced factors tried by the refinement of the scale", default=11)
     scale_refine_generations: int = _doc("generations of each factor's search (pso.particles particles)",
                                          default=8)

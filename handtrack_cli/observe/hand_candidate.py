@@ -23,10 +23,10 @@ hand from depth:
    does not touch the image border wins (else the nearest of the others);
    when tracking, the one nearest the previous hand centre, within
    ``track_gate_m`` (and, when no hand-sized one is there, the too large
-   piece at the previous hand rather than another blob). Parts of the same hand that depth jumps
-   split off (curled fingers in front of the palm) rejoin it (``regrow_*``),
-   and pixels without depth inside its silhouette are filled in
-   (``fill_holes_px``).
+   piece at the previous hand rather than another blob). Parts of the same
+   hand that depth jumps split off (curled fingers in front of the palm)
+   rejoin it (``regrow_*``), and pixels without depth inside its silhouette
+   are filled in (``fill_holes_px``).
 3. The observation's working range is the candidate's depth span plus a
    margin, clipped to the configured range (so an egocentric 0.25-0.45 m or
    a desk-top 0.4-0.9 m range are both just bounds).
@@ -317,7 +317,10 @@ def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, in
     their depth is within [near - ``regrow_margin_m``, far + ``regrow_margin_m``]
     of the piece, they lie on the hand's side of the wrist cut and within
     ``regrow_radius_m`` (in the image plane) of the piece's centre, and they
-    connect to the piece across gaps of at most ``regrow_gap_px`` pixels.
+    connect to the piece across gaps of at most ``regrow_gap_px`` pixels. The
+    parts a split at a neck took away from the piece (a face at the hand's
+    depth) are not regrown into, but for their pixels within
+    ``regrow_split_m`` of it.
     """
     z = chosen["z"]
     lo = 1000.0 * (float(np.percentile(z, 1.0)) - cfg.regrow_margin_m)
