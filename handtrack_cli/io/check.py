@@ -227,6 +227,20 @@ def _check_image(path: Path, stream: str, size: tuple[int, int] | None, problems
                         f"{size[1]}x{size[0]}")
 
 
+def _json_object(path: Path, what: str) -> dict | list[str]:
+    """The JSON object in ``path`` (``what`` names the file in the error), or the one problem (a list of one
+    line) that it is missing, unreadable, not JSON or not an object."""
+    try:
+        text = read_user_file(path, what)
+    except HandtrackError as e:
+        return [str(e)]
+    try:
+        value = json.loads(text)
+    except ValueError as e:
+        return [f"{path}: not valid JSON ({e})"]
+    return value if isinstance(value, dict) else [f"{path}: must hold a JSON object"]
+
+
 def check_session(path: str | Path) -> list[str]:
     """Every problem of the session directory ``path`` (formats.md 1) and of its ``ground_truth.h5``.
 
@@ -243,16 +257,9 @@ def check_session(path: str | Path) -> list[str]:
     if not root.is_dir():
         return [f"{root}: no such session directory"]
     meta_path = root / "session.json"
-    try:
-        text = read_user_file(meta_path, "session.json (not a session directory?)")
-    except HandtrackError as e:
-        return [str(e)]
-    try:
-        meta = json.loads(text)
-    except ValueError as e:
-        return [f"{meta_path}: not valid JSON ({e})"]
-    if not isinstance(meta, dict):
-        return [f"{meta_path}: must hold a JSON object"]
+    meta = _json_object(meta_path, "session.json (not a session directory?)")
+    if isinstance(meta, list):
+        return meta
     problems: list[str] = []
     keys = _check_session_json(meta_path, meta, problems)
     n = keys["frame_count"]
@@ -480,16 +487,9 @@ def check_skin(path: str | Path) -> list[str]:
     from ..observe.skin_model import SkinModel
 
     path = Path(path)
-    try:
-        text = read_user_file(path, "skin model file")
-    except HandtrackError as e:
-        return [str(e)]
-    try:
-        m = json.loads(text)
-    except ValueError as e:
-        return [f"{path}: not valid JSON ({e})"]
-    if not isinstance(m, dict):
-        return [f"{path}: must hold a JSON object"]
+    m = _json_object(path, "skin model file")
+    if isinstance(m, list):
+        return m
     problems: list[str] = []
     bad = lambda msg: problems.append(f"{path}: {msg}")  # noqa: E731
     _header(m, SKIN_FORMAT, SKIN_VERSION, path, problems)

@@ -512,8 +512,9 @@ class Tracker:
         """Start poses (23,) at the blob without landmarks (:func:`~handtrack_cli.track.policies.
         orientation_poses`): both directions of its axis x ``landmarks.blob_rolls`` evenly spaced rolls about
         the hand's long axis."""
-        centre = self.hand_centre(self.model.forward(self.blob_poses(obs)[0]).keypoints[0])
-        return orientation_poses(self.blob_poses(obs), centre, self.cfg.landmarks.blob_rolls)
+        starts = self.blob_poses(obs)
+        centre = self.hand_centre(self.model.forward(starts[0]).keypoints[0])
+        return orientation_poses(starts, centre, self.cfg.landmarks.blob_rolls)
 
     def _initialise_from_orientations(self, obs: Observation, rng: np.random.Generator) -> Swarm:
         """A short search (p particles, blob_generations) from each of :meth:`orientation_poses`, then

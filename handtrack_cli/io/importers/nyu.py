@@ -13,8 +13,7 @@ from ...errors import FormatError, HandtrackError
 from ...pose import KEYPOINT_NAMES
 from ..frames import parse_frame_range
 from ..session import SessionWriter
-from ..truth import write_ground_truth
-from .common import ImportResult, Progress, _plain, _read_image
+from .common import ImportResult, Progress, _plain, _read_image, close_with_truth
 
 # --------------------------------------------------------------------------
 # NYU Hand Pose Dataset
@@ -167,11 +166,7 @@ def import_nyu(src: str | Path, out: str | Path, kinect: int = 1, frames: str | 
                                   src / f"depth_{kinect}_{i + 1:07d}.png")
             writer.write(rgb, depth)
     finally:
-        writer.close()
-        n = writer.info.frame_count
-        if n:
-            write_ground_truth(out / "ground_truth.h5", np.arange(n), keypoints[:n],
-                               source=f"NYU Hand Pose Dataset (Tompson et al. 2014), {src.name}/joint_data.mat "
-                                      f"joint_uvd, kinect {kinect}, frames {selection.start}:{selection.start + n}; "
-                                      f"joint mapping docs/nyu-mapping.md, wrist unknown")
+        close_with_truth(writer, out, keypoints, lambda n: (
+            f"NYU Hand Pose Dataset (Tompson et al. 2014), {src.name}/joint_data.mat joint_uvd, kinect {kinect}, "
+            f"frames {selection.start}:{selection.start + n}; joint mapping docs/nyu-mapping.md, wrist unknown"))
     return ImportResult(out, writer.info.frame_count, True)

@@ -35,8 +35,7 @@ from ...errors import FormatError, HandtrackError, read_user_file
 from ...pose import KEYPOINT_NAMES
 from ..frames import parse_frame_range
 from ..session import SessionWriter
-from ..truth import write_ground_truth
-from .common import ImportResult, Progress, _plain
+from .common import ImportResult, Progress, _plain, close_with_truth
 from .images import list_images, read_depth_units
 
 
@@ -223,10 +222,7 @@ def import_uvd(depth_dir: str | Path, labels: str | Path, out: str | Path, layou
                                   f"{w}x{h} (labels line {lab.lines[i]})", paths[i])
             writer.write(None, units_to_mm(units, depth_scale, background))
     finally:
-        writer.close()
-        n = writer.info.frame_count
-        if n:
-            write_ground_truth(out / "ground_truth.h5", np.arange(n), keypoints[:n],
-                               source=f"{labels.name} (layout {lay.name}: {lay.description}), frames "
-                                      f"{selection.start}:{selection.start + n}; docs/uvd-layouts.md")
+        close_with_truth(writer, out, keypoints, lambda n: (
+            f"{labels.name} (layout {lay.name}: {lay.description}), frames {selection.start}:{selection.start + n}; "
+            "docs/uvd-layouts.md"))
     return ImportResult(out, writer.info.frame_count, True)
