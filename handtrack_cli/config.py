@@ -221,6 +221,8 @@ class TrackingConfig:
                              "(a good fit scores about 0.1-0.3)", default=0.5)
     loss_distance_m: float = _doc("model-to-blob centroid distance beyond which tracking is lost, metres", default=0.08)
     workers: int = _doc("render worker processes per frame (both cores: 2)", default=2)
+    prefetch: bool = _doc("read (decode) the next frame's files in a second thread while this frame is tracked; "
+                          "the same rows as false", default=True)
     predict_motion: bool = _doc("also seed half the swarm around a constant-velocity prediction from the last "
                                 "two frames (beyond the thesis)", default=True)
     forearm_cut_m: float = _doc("drop observed skin more than this beyond the previous pose's wrist, along the "

@@ -116,6 +116,16 @@ def test_two_render_workers_give_the_rows_of_one(session, full, tmp_path):
     assert b.score == pytest.approx(a.score[:3], abs=0.01)
 
 
+def test_reading_ahead_changes_no_row(session, full, tmp_path):
+    """With tracking.prefetch off (every frame read in turn, in one thread) the rows are those of the default
+    run, which reads the next frame in a second thread."""
+    sequential = tmp_path / "sequential.toml"
+    sequential.write_text("[tracking]\nprefetch = false\n")
+    out = tmp_path / "sequential.h5"
+    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--config", str(sequential)]) == 0
+    assert_same_rows(read_poses(full), read_poses(out))
+
+
 def test_save_swarm_stores_the_last_generation_best_first(session, full, tmp_path):
     out = tmp_path / "swarm.h5"
     assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--end", "3", "--save-swarm"]) == 0

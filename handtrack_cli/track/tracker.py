@@ -27,6 +27,7 @@ import signal
 import threading
 import time
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -607,13 +608,19 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
     results: list[FrameResult] = []
+    order = list(frames)
+    # tracking.prefetch: frame k + 1 is read in a second thread while frame k is tracked; a frame's load time
+    # is then what its reading added to the frame (the wait for it)
+    loader = ThreadPoolExecutor(1, "handtrack-load") if cfg.tracking.prefetch else None
+    ahead: Future | None = None
     try:
         tracker.resume_from(*(resume or (None, None)))
-        it = progress(frames) if progress else frames
-        for i in it:
+        it = progress(order) if progress else order
+        for k, i in enumerate(it):
             t_load = time.perf_counter()
-            item = next(iter(session.frames([i])))
+            item = ahead.result() if ahead is not None else _read_frame(session, i)
             load_s = time.perf_counter() - t_load
+            ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) else None
             if isinstance(item, BadFrame):
                 tracker.resume_from(None)
                 result = bad_frame_result(i, load_s)
@@ -631,6 +638,13 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                                               result.swarm_scores if save_swarm else None))
             results.append(result)
     finally:
+        if loader is not None:
+            loader.shutdown(wait=True, cancel_futures=True)
         if own:
             tracker.close()
     return results
+
+
+def _read_frame(session: Session, index: int) -> Frame | BadFrame:
+    """Frame ``index`` of ``session``, or the :class:`BadFrame` in its place."""
+    return next(iter(session.frames([index])))
