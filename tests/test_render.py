@@ -248,6 +248,15 @@ def ray_sphere_depth(rays: np.ndarray, centre, radius: float) -> np.ndarray:
     return np.where(disc > 0, t, 0.0)
 
 
+def ray_ellipsoid_depth(rays: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """z of the first intersection of rays (z = 1 scaled) with the unit sphere under ``transform``, 0 where they miss."""
+    inv = np.linalg.inv(transform[:3, :3])
+    eye, d = inv @ -transform[:3, 3], rays @ inv.T  # the rays in the sphere's frame
+    a, b = (d * d).sum(-1), (d * eye).sum(-1)
+    disc = b * b - a * (eye @ eye - 1.0)
+    return np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / a, 0.0)
+
+
 def ray_mesh_depth(rays: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """z of the nearest intersection of rays (..., 3) from the origin with triangles (F, 3, 3) (Moller-Trumbore)."""
     d = rays.reshape(-1, 1, 3)
@@ -288,10 +297,11 @@ def sphere_renderer():
         yield r
 
 
-def test_sphere_depth_is_the_ray_intersection(sphere_renderer):
-    """A finger-joint-sized sphere (r = 9 mm) at a known pose: analytic ray-sphere depth within 1 mm per pixel."""
+def test_mesh_sphere_depth_is_the_ray_intersection():
+    """A finger-joint-sized sphere (r = 9 mm) drawn as a mesh: analytic ray-sphere depth within 1 mm per pixel."""
     centre, radius = (0.012, -0.006, 0.35), 0.009
-    depth = sphere_renderer.render_full(affine((radius,) * 3, centre)[None])
+    with DepthRenderer(SPHERE, WS, HS, KS, raycast=False) as r:
+        depth = r.render_full(affine((radius,) * 3, centre)[None])
     assert depth.dtype == np.float32 and depth.shape == (HS, WS)
     rays = pixel_rays(KS, WS, HS)
     analytic = ray_sphere_depth(rays, centre, radius)
@@ -307,15 +317,29 @@ def test_sphere_depth_is_the_ray_intersection(sphere_renderer):
     compare(depth, ray_mesh_depth(rays, tri), tol_m=5e-5)
 
 
-def test_cylinder_and_cone_depth_are_the_ray_intersection():
-    """A straight cylinder seen side-on: analytic depth within 1 mm; a tapered cone: exact mesh depth to 0.05 mm."""
+def test_raycast_sphere_depth_is_the_exact_ray_intersection(sphere_renderer):
+    """A ray-cast sphere (r = 9 mm) and a tilted ellipsoid are their analytic ray intersections to 0.05 mm, silhouettes
+    included."""
+    centre, radius = (0.012, -0.006, 0.35), 0.009
+    depth = sphere_renderer.render_full(affine((radius,) * 3, centre)[None])
+    assert depth.dtype == np.float32 and depth.shape == (HS, WS)
+    rays = pixel_rays(KS, WS, HS)
+    compare(depth, ray_sphere_depth(rays, centre, radius), tol_m=5e-5, min_agree=0.9995)
+    t = affine((0.02, 0.012, 0.008), (-0.01, 0.01, 0.3), rot_x(0.7))
+    compare(sphere_renderer.render_full(t[None]), ray_ellipsoid_depth(rays, t), tol_m=5e-5, min_agree=0.9995)
+
+
+@pytest.mark.parametrize("raycast", [False, True])
+def test_cylinder_and_cone_depth_are_the_ray_intersection(raycast):
+    """A straight cylinder seen side-on: analytic depth within 1 mm (ray-cast: 0.05 mm); a tapered elliptic cone:
+    the depth of the mesh drawn (ray-cast: of a 36-sided mesh, to 0.5 mm, the mesh's sag at grazing rays)."""
     r_cyl, length = 0.01, 0.06
     rot = np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]], dtype=float)  # local +z -> camera +x (axis across the view)
     t_cyl = affine((r_cyl, r_cyl, length), (-0.03, 0.004, 0.3), rot)
     cone = PrimitiveSet.of([primitives.CYLINDER], [0.5])
     t_cone = affine((0.012, 0.008, 0.05), (0.0, -0.02, 0.32), rot_x(0.9))  # elliptic, tilted, tapered
     rays = pixel_rays(KS, WS, HS)
-    with DepthRenderer(PrimitiveSet.of([primitives.CYLINDER]), WS, HS, KS) as r:
+    with DepthRenderer(PrimitiveSet.of([primitives.CYLINDER]), WS, HS, KS, raycast=raycast) as r:
         depth = r.render_full(t_cyl[None])
     # analytic: the circular cylinder y^2 + (z - z0)^2 = r^2 about the line (y0, z0), x in [x0, x0 + L]
     y0, z0 = 0.004, 0.3
@@ -325,14 +349,20 @@ def test_cylinder_and_cone_depth_are_the_ray_intersection():
     z = (b - np.sqrt(np.maximum(disc, 0))) / a
     x = rays[..., 0] * z
     off_axis = np.abs(rays[..., 1] * z0 - y0) / np.sqrt(a)  # ray-to-axis distance in the y-z plane
-    # away from the caps' rim and the grazing silhouette band (12 flat sides sag up to 0.34 mm)
-    inside = (off_axis < 0.75 * r_cyl) & (x > -0.03 + 0.002) & (x < 0.03 - 0.002)
+    # away from the caps' rim and (meshes) the grazing silhouette band (12 flat sides sag up to 0.34 mm)
+    inside = (off_axis < (0.999 if raycast else 0.75) * r_cyl) & (x > -0.03 + 0.002) & (x < 0.03 - 0.002)
     err = np.abs(depth[inside] - z[inside])
-    assert inside.sum() > 300 and err.max() <= 1e-3, err.max()
-    compare(depth, ray_mesh_depth(rays, posed_triangles(primitives.CYLINDER, 1.0, t_cyl)), tol_m=5e-5)
-    with DepthRenderer(cone, WS, HS, KS) as r:
+    assert inside.sum() > 300 and err.max() <= (5e-5 if raycast else 1e-3), err.max()
+    if not raycast:
+        compare(depth, ray_mesh_depth(rays, posed_triangles(primitives.CYLINDER, 1.0, t_cyl)), tol_m=5e-5)
+    with DepthRenderer(cone, WS, HS, KS, raycast=raycast) as r:
         depth = r.render_full(t_cone[None])
-    compare(depth, ray_mesh_depth(rays, posed_triangles(primitives.CYLINDER, 0.5, t_cone)), tol_m=5e-5)
+    if raycast:
+        m = primitives.primitive_mesh(primitives.CYLINDER, 0.5, resolution=3)
+        fine = (m.vertices @ t_cone[:3, :3].T + t_cone[:3, 3])[m.faces]
+        compare(depth, ray_mesh_depth(rays, fine), tol_m=5e-4, min_agree=0.995)
+    else:
+        compare(depth, ray_mesh_depth(rays, posed_triangles(primitives.CYLINDER, 0.5, t_cone)), tol_m=5e-5)
 
 
 def test_mirrored_transforms_render_without_culling(sphere_renderer):
@@ -472,15 +502,17 @@ def gl_program_names(limit: int = 2048) -> int:
     return sum(bool(GL.glIsProgram(i)) for i in range(1, limit))
 
 
-def test_real_hand_model_tiles_match_full_frame_and_stay_bounded(hand):
-    """2560 hypotheses of the 37-primitive hand: tiles agree with the full frame; RSS and GL programs stay flat."""
+@pytest.mark.parametrize("raycast", [False, True])
+def test_real_hand_model_tiles_match_full_frame_and_stay_bounded(hand, raycast):
+    """2560 hypotheses of the 37-primitive hand, meshes or ray-cast: tiles agree with the full frame; RSS and
+    GL programs (one for meshes, one per ray-cast kind) stay flat."""
     from handtrack_cli.bench import benchmark_hypotheses
     from handtrack_cli.camera import KINECT_V1
 
     transforms, keypoints = benchmark_hypotheses(hand, 64, seed=2)
     assert transforms.shape == (64, 37, 4, 4)
     roi = Roi.around(KINECT_V1.project(keypoints), 0.1, (640, 480), aspect=1.0)
-    with DepthRenderer(hand, 640, 480, KINECT_V1, tile=(48, 48), max_tiles=64) as r:
+    with DepthRenderer(hand, 640, 480, KINECT_V1, tile=(48, 48), max_tiles=64, raycast=raycast) as r:
         tiles = r.render_tiles(transforms, roi)
         full = r.render_full(transforms[0])
         # the hand is in front of the camera at about 0.5 m and fills a good part of its tile
@@ -493,7 +525,7 @@ def test_real_hand_model_tiles_match_full_frame_and_stay_bounded(hand):
         programs, before = gl_program_names(), rss_mb()
         for i in range(40):  # 40 passes x 64 = 2560 hypotheses
             r.render_tiles(transforms[::-1] if i % 2 else transforms, roi)
-        assert gl_program_names() == programs == 1
+        assert gl_program_names() == programs == (2 if raycast else 1)
         assert rss_mb() - before < 20
 
 

@@ -32,9 +32,10 @@ def test_landmarks_off_gives_the_rows_of_the_tracker_before_landmarks(tmp_path):
     from handtrack_cli.io import read_poses
 
     out = tmp_path / "off.h5"
-    # the observation as it was then too: skin blobs, no adaptation (issue 15 made depth-first the default)
+    # the observation and rendering as they were then too: skin blobs, no adaptation (issue 15 made depth-first
+    # the default), meshes (0.4.0 made ray-casting the default)
     before_15 = tmp_path / "skin_isolation.toml"
-    before_15.write_text('[segment]\nisolation = "skin"\n\n[adapt]\nenabled = false\n')
+    before_15.write_text('[segment]\nisolation = "skin"\n\n[adapt]\nenabled = false\n\n[render]\nraycast = false\n')
     r = _handtrack("-q", "track", EXAMPLE, "-o", out, "--end", 10, "--workers", 1, "--landmarks", "off",
                    "--config", before_15,
                    env={"HANDTRACK_MODEL_DIR": str(tmp_path / "no-models")})  # off needs no model file

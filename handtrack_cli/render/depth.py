@@ -67,24 +67,22 @@ class _DepthGL:
     def __init__(self, r: "DepthRenderer"):
         self.ctx = _Context(r.backend, egl_device=r.egl_device)
         from OpenGL import GL
-        from OpenGL.GL import shaders
 
         self.GL = GL
-        try:
-            self.program = shaders.compileProgram(
-                shaders.compileShader(_shader_source("depth_tiles.vert"), GL.GL_VERTEX_SHADER),
-                shaders.compileShader(_shader_source("depth_tiles.frag"), GL.GL_FRAGMENT_SHADER),
-                validate=False)
-        except (RuntimeError, GL.GLError) as e:
-            raise RenderError(f"depth shaders do not compile on {r.backend}: {str(e)[:300]}") from None
-        self.loc = {n: GL.glGetUniformLocation(self.program, n)
-                    for n in ("camera", "tile_size", "grid_scale", "grid_cols", "depth_range")}
         limit = int(GL.glGetIntegerv(GL.GL_MAX_RENDERBUFFER_SIZE))
         if max(r.grid_size) > limit or max(r.width, r.height) > limit:
             raise RenderError(f"framebuffer {r.grid_size} exceeds this GL's limit of {limit} pixels")
-        self.kinds = []  # (vao, instance vbo, index count, n per hypothesis, instance array, columns)
+        self.kinds = []  # (program, uniform locations, vao, instance vbo, index count, primitive indices, instances)
+        programs = {}  # one program for meshes, one per ray-cast kind
         for kind, idx, taper in r.kinds:
-            verts, faces = (primitives.unit_sphere() if kind == primitives.SPHERE else primitives.unit_cylinder())
+            key = kind if r.raycast else None
+            if key not in programs:
+                programs[key] = self._program(r.backend, key)
+            program, uniforms = programs[key]
+            if r.raycast:
+                verts, faces = primitives.bounding_box(kind)
+            else:
+                verts, faces = primitives.unit_sphere() if kind == primitives.SPHERE else primitives.unit_cylinder()
             vao = GL.glGenVertexArrays(1)
             GL.glBindVertexArray(vao)
             vbo, ebo, ivbo = GL.glGenBuffers(3)
@@ -107,10 +105,34 @@ class _DepthGL:
                 GL.glVertexAttribPointer(loc, size, GL.GL_FLOAT, GL.GL_FALSE, 4 * _INSTANCE_FLOATS,
                                          ctypes.c_void_p(offset))
                 GL.glVertexAttribDivisor(loc, 1)
-            self.kinds.append((vao, ivbo, faces.size, idx, inst))
+            self.kinds.append((program, uniforms, vao, ivbo, faces.size, idx, inst))
         GL.glBindVertexArray(0)
         self.fbos: dict[tuple[int, int], tuple] = {}
         self.read = {}  # (w, h) -> read-back array
+
+    def _program(self, backend: str, raycast_kind: int | None) -> tuple[int, dict]:
+        """The depth program and its uniform locations: mesh primitives (``raycast_kind`` None) or the
+        ray-cast variant for spheres or cones (``RAYCAST`` and ``RAYCAST_SPHERE`` / ``RAYCAST_CONE``)."""
+        GL = self.GL
+        from OpenGL.GL import shaders
+
+        def source(name: str) -> str:
+            text = _shader_source(name)
+            if raycast_kind is None:
+                return text
+            head, rest = text.split("\n", 1)  # the defines go right after #version
+            shape = "RAYCAST_SPHERE" if raycast_kind == primitives.SPHERE else "RAYCAST_CONE"
+            return f"{head}\n#define RAYCAST\n#define {shape}\n{rest}"
+
+        try:
+            program = shaders.compileProgram(
+                shaders.compileShader(source("depth_tiles.vert"), GL.GL_VERTEX_SHADER),
+                shaders.compileShader(source("depth_tiles.frag"), GL.GL_FRAGMENT_SHADER),
+                validate=False)
+        except (RuntimeError, GL.GLError) as e:
+            raise RenderError(f"depth shaders do not compile on {backend}: {str(e)[:300]}") from None
+        return program, {n: GL.glGetUniformLocation(program, n)
+                         for n in ("camera", "tile_size", "grid_scale", "grid_cols", "depth_range")}
 
     def framebuffer(self, w: int, h: int):
         """An FBO of w x h with an R32F colour attachment and a 24-bit depth buffer (created once)."""
@@ -162,13 +184,13 @@ class _DepthGL:
         GL.glClearColor(BACKGROUND, 0.0, 0.0, 0.0)
         GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
-        GL.glUseProgram(self.program)
-        GL.glUniform4f(self.loc["camera"], camera.fx, camera.fy, camera.cx, camera.cy)
-        GL.glUniform2f(self.loc["tile_size"], tw, th)
-        GL.glUniform2f(self.loc["grid_scale"], tw / fw, th / fh)
-        GL.glUniform1i(self.loc["grid_cols"], cols)
-        GL.glUniform2f(self.loc["depth_range"], *depth_range)
-        for vao, ivbo, count, idx, inst in self.kinds:
+        for program, loc, vao, ivbo, count, idx, inst in self.kinds:
+            GL.glUseProgram(program)
+            GL.glUniform4f(loc["camera"], camera.fx, camera.fy, camera.cx, camera.cy)
+            GL.glUniform2f(loc["tile_size"], tw, th)
+            GL.glUniform2f(loc["grid_scale"], tw / fw, th / fh)
+            GL.glUniform1i(loc["grid_cols"], cols)
+            GL.glUniform2f(loc["depth_range"], *depth_range)
             n = len(idx)
             inst[:p, :, :12] = transforms[:, idx, :3, :].reshape(p, n, 12)
             GL.glBindVertexArray(vao)
@@ -191,7 +213,8 @@ class _DepthGL:
             for fbo, color, depth in self.fbos.values():
                 GL.glDeleteFramebuffers(1, [fbo])
                 GL.glDeleteRenderbuffers(2, [color, depth])
-            GL.glDeleteProgram(self.program)
+            for program in {k[0] for k in self.kinds}:
+                GL.glDeleteProgram(program)
         finally:
             self.ctx.close()
 
@@ -204,7 +227,11 @@ class DepthRenderer:
     ``intrinsics``: the session's camera (full frame, pixels). ``tile``
     (tile_w, tile_h) pixels; ``max_tiles`` hypotheses per pass (more are drawn
     in several passes); ``backend`` 'osmesa' or 'egl'; ``z_near``, ``z_far``
-    clipping planes in metres.
+    clipping planes in metres. ``raycast``: every primitive is drawn exactly,
+    by casting each pixel's ray against the sphere or truncated cone through
+    the primitive's bounding box (12 triangles), instead of as a mesh (an
+    80-triangle icosphere, a 48-triangle 12-sided cone); llvmpipe's pass is
+    bound by the number of triangles, so this is the faster one too.
 
     The GL context is created lazily, in the process that first renders, so
     a renderer may be built in a parent and used in worker processes: send it
@@ -216,7 +243,7 @@ class DepthRenderer:
 
     def __init__(self, model, width: int, height: int, intrinsics: Intrinsics, tile: tuple[int, int] = (64, 64),
                  max_tiles: int = 64, backend: str = "osmesa", z_near: float = 0.1, z_far: float = 8.0,
-                 egl_device: int = 0):
+                 egl_device: int = 0, raycast: bool = True):
         kind, taper = _model_geometry(model)
         tw, th = (int(x) for x in tile)
         if min(tw, th) < 1 or max_tiles < 1 or width < 1 or height < 1:
@@ -234,6 +261,7 @@ class DepthRenderer:
         self.rows = math.ceil(self.max_tiles / self.cols)
         self.grid_size = (self.cols * tw, self.rows * th)
         self.backend, self.z_near, self.z_far, self.egl_device = backend, float(z_near), float(z_far), egl_device
+        self.raycast = bool(raycast)
         self._gl: _DepthGL | None = None
 
     @classmethod
@@ -242,7 +270,8 @@ class DepthRenderer:
         """A renderer with the tile size, backend and clipping planes of ``cfg.render``."""
         return cls(model, width, height, intrinsics, tile=(render_cfg.tile_width, render_cfg.tile_height),
                    max_tiles=max_tiles, backend=render_cfg.backend, z_near=render_cfg.z_near_m,
-                   z_far=render_cfg.z_far_m, egl_device=render_cfg.egl_device)
+                   z_far=render_cfg.z_far_m, egl_device=render_cfg.egl_device,
+                   raycast=render_cfg.raycast)
 
     def _state(self) -> _DepthGL:
         if self._gl is None or self._gl.ctx.pid != os.getpid():
