@@ -274,14 +274,20 @@ class LandmarksConfig:
                                 "confident landmarks exceeds this fraction of the hand's size", default=0.15)
     loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
                                   "(and by 0.12 at least); 0 = off", default=2.5)
+    track_fit: bool = _doc("on every tracked frame with lifted landmarks, the pose fitted to them (inverse "
+                           "kinematics from the previous pose) replaces the swarm's last particle", default=True)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
                                    "a short search each, the best kept (off: the open palm facing the camera, both "
                                    "axis directions)", default=True)
     blob_rolls: int = _doc("without landmarks, the blob's start poses are rolled about the hand's long axis by "
                            "this many evenly spaced angles (8: every 45 degrees, palm towards and away and both "
                            "edge-on views included; 6 missed the edge-on hand of side-view-dim-static)", default=8)
-    blob_generations: int = _doc("without landmarks, generations of the short search per start orientation",
-                                 default=5)
+    blob_generations: int = _doc("without landmarks, generations of the short search per start orientation "
+                                 "(5, as in 0.3.0, left the edge-on hand's right orientation behind wrong ones on "
+                                 "two seeds of three)", default=15)
+    blob_finalists: int = _doc("without landmarks, the initialisation search (init.particles x init.generations) "
+                               "runs from this many of the best short searches, the lowest F kept (1: from the "
+                               "best only, as in 0.3.0)", default=3)
 
 
 @dataclass(frozen=True)
@@ -420,6 +426,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.landmarks.lift_window_m > 0, "landmarks.lift_window_m", "must be > 0"),
         (cfg.landmarks.ik_iterations >= 1 and cfg.landmarks.init_variants >= 1
          and cfg.landmarks.init_generations >= 1 and cfg.landmarks.blob_generations >= 1
+         and cfg.landmarks.blob_finalists >= 1
          and cfg.landmarks.blob_rolls >= 1,
          "landmarks.ik_iterations", "iterations, variants, generations and rolls must be >= 1"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),

@@ -79,14 +79,17 @@ def test_auto_hand_picks_left_for_a_left_hand(tmp_path):
 @needs_model
 def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
     """On the model hand at scale 1.05, which the landmarks read about 7 % small, the depth's refinement of
-    the scale (recorded in poses.h5's hand_estimate) lands within 2 % of the truth."""
+    the scale (recorded in poses.h5's hand_estimate) lands within 2 % of the truth (rendering the meshes the
+    synthesiser draws: exact spheres are rounder than its 80-triangle ones, and refine to 1.022)."""
     from handtrack_cli.io import read_poses
     from handtrack_cli.synth import synthesize
 
     session = tmp_path / "big"
     synthesize(session, "static", 6, seed=7, hand_scale=1.05)
     out = tmp_path / "big.h5"
-    r = _handtrack("-q", "track", session, "-o", out, "--workers", 1)
+    meshes = tmp_path / "meshes.toml"
+    meshes.write_text("[render]\nraycast = false\n")
+    r = _handtrack("-q", "track", session, "-o", out, "--workers", 1, "--config", meshes)
     assert r.returncode == 0, r.stderr
     learned = json.loads(read_poses(out).attrs["hand_estimate"])
     frame, refined = learned["scale_refined"]
@@ -97,7 +100,8 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
 @needs_model
 def test_a_flipped_initial_guess_is_corrected_with_landmarks():
     """Started from the true pose turned palm-away (a wrong basin the depth terms alone keep), the tracker
-    with landmarks detects the loss and re-initialises from the landmarks (status 2, error < 15 mm);
+    with landmarks puts the landmarks' own fit into the swarm and lands within 15 mm in that frame's search
+    (status 0); with that off it detects the loss and re-initialises from the landmarks (status 2, < 15 mm);
     without landmarks it stays far off."""
     from handtrack_cli.config import Config
     from handtrack_cli.io import Session, read_ground_truth
@@ -111,14 +115,15 @@ def test_a_flipped_initial_guess_is_corrected_with_landmarks():
     axis = quaternion_to_matrix(truth[:4])[:, 1]
     flipped = rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
     errors = {}
-    for on in (True, False):
-        cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": on, "hand.estimate_scale": False})
+    for name, over in (("fit", {}), ("reinit", {"landmarks.track_fit": False}), ("off", {"landmarks.enabled": False})):
+        cfg = Config().override({"tracking.workers": 1, "hand.estimate_scale": False, **over})
         with Tracker(cfg, s.size, s.intrinsics) as tracker:
             tracker.resume_from(flipped.astype(np.float32))
             result = tracker.track(s.read(1))
-        errors[on] = (float(np.linalg.norm(result.keypoints - gt.keypoints[1], axis=1).mean()), result.status)
-    assert errors[True][1] == 2 and errors[True][0] < 0.015, errors
-    assert errors[False][0] > 0.03, errors
+        errors[name] = (float(np.linalg.norm(result.keypoints - gt.keypoints[1], axis=1).mean()), result.status)
+    assert errors["fit"][1] == 0 and errors["fit"][0] < 0.015, errors
+    assert errors["reinit"][1] == 2 and errors["reinit"][0] < 0.015, errors
+    assert errors["off"][0] > 0.03, errors
 
 
 @needs_model

@@ -349,8 +349,16 @@ class Tracker:
             swarm = self._initialise(obs, rng, flm)
             status = STATUS_REINITIALISED
         else:
-            swarm = self._optimise(self._seed_swarm(self.previous, rng, predicted=self._predict()), obs, rng,
-                                   flm=flm)
+            initial = self._seed_swarm(self.previous, rng, predicted=self._predict())
+            if self.cfg.landmarks.track_fit and flm is not None and flm.liftable and len(initial) > 2:
+                # the landmarks' own answer joins the swarm, so a drifted fit can jump back in one frame, when
+                # the depth prefers it to the last pose (F without E_lm): confident but wrong landmarks (a
+                # ball read as the thumb) must not carry the swarm off the hand
+                fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
+                both = self._optimise(np.vstack([initial[:1], fit[None]]), obs, rng, generations=0)
+                if both.scores[1] < both.scores[0]:
+                    initial[-1] = fit
+            swarm = self._optimise(initial, obs, rng, flm=flm)
             if self._lost(swarm, obs, flm):
                 retry = self._initialise(obs, rng, flm)
                 # the depth decides (F, without the landmark term): landmarks that are wrong but confident
@@ -519,17 +527,19 @@ class Tracker:
 
     def _initialise_from_orientations(self, obs: Observation, rng: np.random.Generator) -> Swarm:
         """A short search (p particles, blob_generations) from each of :meth:`orientation_poses`, then
-        the initialisation search (init.particles x init.generations) from the best of them."""
+        the initialisation search (init.particles x init.generations) from each of the ``blob_finalists``
+        best of them; the lowest F is kept."""
         ic, lc = self.cfg.init, self.cfg.landmarks
-        best = None
-        for start in self.orientation_poses(obs):
-            swarm = self._optimise(self._seed_swarm(start, rng, spread=ic.spread), obs, rng,
-                                   generations=lc.blob_generations)
-            if best is None or swarm.best_score < best.best_score:
-                best = swarm
-        initial = self._seed_swarm(best.best, rng, particles=ic.particles, spread=lc.init_spread)
-        final = self._optimise(initial, obs, rng, generations=ic.generations)
-        return final if final.best_score <= best.best_score else best
+        short = [self._optimise(self._seed_swarm(start, rng, spread=ic.spread), obs, rng,
+                                generations=lc.blob_generations) for start in self.orientation_poses(obs)]
+        short.sort(key=lambda swarm: swarm.best_score)  # stable: ties keep the orientations' order
+        best = short[0]
+        for finalist in short[:lc.blob_finalists]:
+            initial = self._seed_swarm(finalist.best, rng, particles=ic.particles, spread=lc.init_spread)
+            final = self._optimise(initial, obs, rng, generations=ic.generations)
+            if final.best_score <= best.best_score:
+                best = final
+        return best
 
     def close(self) -> None:
         self.evaluator.close()
