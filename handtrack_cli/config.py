@@ -275,7 +275,11 @@ class LandmarksConfig:
     loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
                                   "(and by 0.12 at least); 0 = off", default=2.5)
     track_fit: bool = _doc("on every tracked frame with lifted landmarks, the pose fitted to them (inverse "
-                           "kinematics from the previous pose) replaces the swarm's last particle", default=True)
+                           "kinematics from the previous pose) replaces the swarm's last particle, when the "
+                           "depth prefers it to the previous pose", default=True)
+    track_fit_iterations: int = _doc("Levenberg-Marquardt steps of that fit and of its robust refit (it starts "
+                                     "near its answer)",
+                                     default=10)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
                                    "a short search each, the best kept (off: the open palm facing the camera, both "
                                    "axis directions)", default=True)
@@ -426,7 +430,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.landmarks.lift_window_m > 0, "landmarks.lift_window_m", "must be > 0"),
         (cfg.landmarks.ik_iterations >= 1 and cfg.landmarks.init_variants >= 1
          and cfg.landmarks.init_generations >= 1 and cfg.landmarks.blob_generations >= 1
-         and cfg.landmarks.blob_finalists >= 1
+         and cfg.landmarks.blob_finalists >= 1 and cfg.landmarks.track_fit_iterations >= 1
          and cfg.landmarks.blob_rolls >= 1,
          "landmarks.ik_iterations", "iterations, variants, generations and rolls must be >= 1"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),

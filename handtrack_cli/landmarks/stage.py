@@ -142,9 +142,10 @@ class LandmarkStage:
 
     def tracking_pose(self, model, flm: FrameLandmarks, previous: np.ndarray) -> np.ndarray:
         """The pose (23,) fitted to the lifted landmarks from ``previous`` (23,), the last frame's pose (its
-        joint angles are the fit's prior): a particle of the frame's swarm."""
+        joint angles are the fit's prior), in ``track_fit_iterations`` steps: a particle of the frame's swarm."""
         with self.clock("ik"):
-            return self._robust_fit(model, flm, np.asarray(previous, dtype=np.float64)[None], False, 1.0).poses[0]
+            return self._robust_fit(model, flm, np.asarray(previous, dtype=np.float64)[None], False, 1.0,
+                                    self.cfg.track_fit_iterations).poses[0]
 
     def _initial_poses(self, model, flm: FrameLandmarks, fit_scale: bool):
         starts, scales = [], []
@@ -152,17 +153,18 @@ class LandmarkStage:
             pose, s = rigid_start(model, flm.points_m, curl * model.upper[7:], with_scale=fit_scale)
             starts.append(pose)
             scales.append(s)
-        r = self._robust_fit(model, flm, np.array(starts), fit_scale, np.array(scales))
+        r = self._robust_fit(model, flm, np.array(starts), fit_scale, np.array(scales), self.cfg.ik_iterations)
         order = np.argsort(r.rms_m, kind="stable")
         return r.poses[order], r.scales[order], r.rms_m[order]
 
-    def _robust_fit(self, model, flm: FrameLandmarks, starts: np.ndarray, fit_scale: bool, scales):
-        """The inverse kinematics from ``starts`` (V, 23), then one robust refit."""
+    def _robust_fit(self, model, flm: FrameLandmarks, starts: np.ndarray, fit_scale: bool, scales,
+                    iterations: int):
+        """The inverse kinematics from ``starts`` (V, 23), then one robust refit, ``iterations`` steps each."""
         r = fit_pose(model, flm.points_m, starts, weights=KEYPOINT_WEIGHTS, fit_scale=fit_scale,
-                     initial_scale=scales, iterations=self.cfg.ik_iterations)
+                     initial_scale=scales, iterations=iterations)
         # robust refit (one IRLS step, Cauchy weights): a landmark the hand model cannot reach (the
         # network's thumb on an unusual hand, a lifted point on the wrong surface) loses its pull
         c = ROBUST_SCALE_M
         weights = KEYPOINT_WEIGHTS / (1.0 + (np.nan_to_num(r.errors_m, nan=0.0) / c) ** 2)
         return fit_pose(model, flm.points_m, r.poses, weights=weights, fit_scale=fit_scale, initial_scale=r.scales,
-                        iterations=self.cfg.ik_iterations)
+                        iterations=iterations)
