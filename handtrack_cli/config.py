@@ -263,6 +263,9 @@ class LandmarksConfig:
                               default=0.5)
     scale_frames: int = _doc("frames whose landmark fits are combined (median) into the hand's scale",
                              default=5)
+    scale_max_curl: float = _doc("a frame counts towards the scale only when the fit's fingers and the last "
+                                 "tracked pose's are this open at most (pose.finger_curl: 0 open, 1 a fist): the "
+                                 "landmarks of curled fingers read the hand 10-35 % small", default=0.15)
     scale_refine_range: float = _doc("once the landmarks' scale is final, the depth refines it: the factor in "
                                      "[1 - this, 1 + this] whose short search on that frame gives the lowest F "
                                      "(the network's landmarks sit towards the wrist on some hands, which reads "
@@ -434,6 +437,7 @@ def _validate(cfg: Config) -> Config:
          and cfg.landmarks.blob_rolls >= 1,
          "landmarks.ik_iterations", "iterations, variants, generations and rolls must be >= 1"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),
+        (0 < cfg.landmarks.scale_max_curl <= 1, "landmarks.scale_max_curl", "must be in (0, 1]"),
         (0 <= cfg.landmarks.scale_refine_range < 1 and cfg.landmarks.scale_refine_steps >= 1
          and cfg.landmarks.scale_refine_generations >= 0, "landmarks.scale_refine_range",
          "scale_refine_range must be in [0, 1), scale_refine_steps >= 1, scale_refine_generations >= 0"),

@@ -115,6 +115,14 @@ def abduction_differences(poses: np.ndarray) -> np.ndarray:
     return np.stack([p[..., a] - p[..., b] for a, b in ADJACENT_FINGER_PAIRS], axis=-1)
 
 
+def finger_curl(poses: np.ndarray) -> np.ndarray:
+    """How closed the four fingers are: (...,) mean of their MCP and PIP flexions as fractions of the
+    upper limits, 0 open, 1 a full fist, for ``poses`` (..., 23)."""
+    p = np.asarray(poses, dtype=np.float64)
+    flex = np.concatenate([FINGER_MCP, FINGER_PIP])
+    return (p[..., flex] / POSE_UPPER[flex]).mean(axis=-1)
+
+
 # --- named poses ---------------------------------------------------------------------------------
 # Joint angles in degrees, in pose-vector order (thumb CMC AA, CMC FE, MCP FE, IP FE, then
 # MCP AA, MCP FE, PIP FE of index, middle, ring, little) and a hand orientation (axis, degrees)

@@ -36,6 +36,7 @@ from handtrack_cli.pose import (
     POSE_NAMES,
     POSE_UPPER,
     abduction_differences,
+    finger_curl,
     named_pose,
     parse_pose_vector,
     project_to_pose_space,
@@ -180,6 +181,12 @@ def test_positive_abduction_turns_fingers_towards_the_thumb(model):
     crossed = identity_pose(index_mcp_aa=-10, middle_mcp_aa=5)
     np.testing.assert_allclose(abduction_differences(crossed[None]), [[math.radians(-15), math.radians(5), 0.0]])
     assert ADJACENT_FINGER_PAIRS == ((11, 14), (14, 17), (17, 20))
+
+
+def test_finger_curl_is_zero_open_and_near_one_for_a_fist():
+    """finger_curl: 0 for the open palm, above 0.9 for the fist, between for the point (index extended)."""
+    curl = finger_curl(np.stack([named_pose(n) for n in ("open-palm", "point", "fist")]))
+    assert curl.shape == (3,) and curl[0] == 0.0 and 0.6 < curl[1] < curl[2] and curl[2] > 0.9
 
 
 def test_dip_is_two_thirds_of_pip(model):

@@ -98,6 +98,30 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
 
 
 @needs_model
+def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
+    """A hand closing into a fist, tracked from its closed end back to the open palm: only frames whose fit is
+    open enough (landmarks.scale_max_curl) count towards the scale (none truly more than half closed); the
+    landmarks' estimate (7 % small on this hand) refined by the depth lands within 3 % of the truth."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.pose import finger_curl
+    from handtrack_cli.synth import synthesize
+    from handtrack_cli.track import Tracker, track_session
+
+    synthesize(tmp_path / "fist", "fist", 30, seed=3, hand_scale=1.05)
+    s = Session(tmp_path / "fist")
+    truth_curl = finger_curl(read_ground_truth(s.ground_truth_path).poses)
+    assert truth_curl[29] > 0.5  # the run starts on a curled hand
+    cfg = Config().override({"tracking.workers": 1, "render.raycast": False})  # the synthesiser's meshes
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        track_session(s, cfg, range(29, -1, -1), tracker=tracker)
+        learned = tracker.hand_estimate
+    frames = [f for f, _ in learned["scale_history"]]
+    assert len(frames) == 5 and truth_curl[frames].max() < 0.5, (frames, truth_curl[frames])
+    assert abs(learned["hand_scale"] - 1.05) < 0.03, learned
+
+
+@needs_model
 def test_a_flipped_initial_guess_is_corrected_with_landmarks():
     """Started from the true pose turned palm-away (a wrong basin the depth terms alone keep), the tracker
     with landmarks puts the landmarks' own fit into the swarm and lands within 15 mm in that frame's search

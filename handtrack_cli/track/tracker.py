@@ -48,7 +48,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, named_pose, project_to_pose_space
+from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
@@ -266,9 +266,13 @@ class Tracker:
         if not self.handedness_known:
             self._decide_handedness("right" if flm.right >= 0.5 else "left", float(flm.right), frame_index)
         if not self.scale_known and flm.liftable:
-            _, scales, rms = self.landmarks.initial_poses(self.model, flm, fit_scale=True)
+            poses, scales, rms = self.landmarks.initial_poses(self.model, flm, fit_scale=True)
             value = self.model.hand_scale * float(scales[0])
-            if self.scale_estimate.accepts(value, float(rms[0])):
+            # curled fingers' landmarks read the hand small: only an open enough hand counts, by the fit and
+            # by the last tracked pose (a fit may trade the curl for a smaller hand)
+            curls = [poses[0]] + ([] if self.previous is None else [self.previous])
+            open_enough = bool(np.all(finger_curl(np.stack(curls)) <= self.cfg.landmarks.scale_max_curl))
+            if open_enough and self.scale_estimate.accepts(value, float(rms[0])):
                 self._add_scale(frame_index, value)
 
     def _decide_handedness(self, side: str, right_score: float, frame_index: int) -> None:
