@@ -240,7 +240,8 @@ class LandmarksConfig:
                          default=True)
     model_dir: str = _doc("directory of hand_landmark_full.tflite; empty = $HANDTRACK_MODEL_DIR, else "
                           "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")
-    threads: int = _doc("CPU threads of the LiteRT interpreter", default=1)
+    threads: int = _doc("CPU threads of the LiteRT interpreter (2: 8.7 ms a crop here, 1: 16.4 ms; the render "
+                        "worker is idle meanwhile)", default=2)
     min_presence: float = _doc("landmarks count as found when the network's presence score is at least this "
                                "(on the robust suite's frames, background blacked out: at 0.75, 74 % found, 19 "
                                "of 134 more than 25 px off, 2 within 15 px rejected; at 0.65, 30 off)",
