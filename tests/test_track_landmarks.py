@@ -151,6 +151,42 @@ def test_a_flipped_initial_guess_is_corrected_with_landmarks():
 
 
 @needs_model
+def test_confident_wrong_landmarks_do_not_carry_a_good_fit_away():
+    """The network's landmarks replaced by those of the hand turned palm-away (presence kept): the landmarks'
+    fit does not join the swarm, since the depth prefers the last pose, and the frame stays within 15 mm."""
+    import dataclasses
+
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.rotations import quat_from_axis_angle, quaternion_to_matrix
+    from handtrack_cli.synth import rotate_poses_about
+    from handtrack_cli.track import Tracker
+
+    s = Session(EXAMPLE)
+    gt = read_ground_truth(s.ground_truth_path)
+    truth = gt.poses[1].astype(np.float64)
+    axis = quaternion_to_matrix(truth[:4])[:, 1]
+    flipped = rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
+    cfg = Config().override({"tracking.workers": 1, "hand.estimate_scale": False})
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        wrong_kp = tracker.model.forward(flipped).keypoints[0]
+        real_observe = tracker.landmarks.observe
+
+        def observe(*args, **kwargs):  # the network runs; its answer is swapped for the wrong hand's
+            flm = real_observe(*args, **kwargs)
+            return dataclasses.replace(flm, uv=s.intrinsics.project(wrong_kp), points_m=wrong_kp, found=True)
+
+        tracker.landmarks.observe = observe
+        fits = []
+        real_fit = tracker.landmarks.tracking_pose
+        tracker.landmarks.tracking_pose = lambda *a: fits.append(real_fit(*a)) or fits[-1]
+        tracker.resume_from(truth.astype(np.float32))
+        result = tracker.track(s.read(1))
+    assert len(fits) == 1 and np.linalg.norm(tracker.model.forward(fits[0]).keypoints[0] - wrong_kp, axis=1).mean() < 0.02
+    assert np.linalg.norm(result.keypoints - gt.keypoints[1], axis=1).mean() < 0.015
+
+
+@needs_model
 def test_without_landmarks_the_start_is_searched_from_many_orientations():
     """With landmarks.blob_orientations and no landmarks (presence never reaches min_presence = 1), the
     first frame is searched from sixteen orientations (2 axis directions x 8 rolls) at the blob and still lands on the hand (status 2,
