@@ -236,7 +236,8 @@ class TrackingConfig:
 class LandmarksConfig:
     """Learned hand landmarks (MediaPipe's model on LiteRT; beyond the thesis): start, recovery, E_lm, hand side and size."""
 
-    enabled: bool = _doc("run the landmark network; false = the thesis's tracker as before (bit for bit)",
+    enabled: bool = _doc("run the landmark network; false = the thesis's tracker as before (bit for bit with "
+                         "segment.isolation = skin, adapt.enabled = false, render.raycast = false)",
                          default=True)
     model_dir: str = _doc("directory of hand_landmark_full.tflite; empty = $HANDTRACK_MODEL_DIR, else "
                           "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")
@@ -282,8 +283,7 @@ class LandmarksConfig:
                            "kinematics from the previous pose) replaces the swarm's last particle, when the "
                            "depth prefers it to the previous pose", default=True)
     track_fit_iterations: int = _doc("Levenberg-Marquardt steps of that fit and of its robust refit (it starts "
-                                     "near its answer)",
-                                     default=10)
+                                     "near its answer)", default=10)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
                                    "a short search each, the best kept (off: the open palm facing the camera, both "
                                    "axis directions)", default=True)

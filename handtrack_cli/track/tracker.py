@@ -212,6 +212,7 @@ class Tracker:
         renderer = DepthRenderer.from_config(self.model, cfg.render, size[0], size[1], intrinsics,
                                              max_tiles=max_tiles)
         self.evaluator = Evaluator(self.model, renderer, self.objective, workers=cfg.tracking.workers)
+        self._tiled_for: tuple[Observation, Roi] | None = None  # what the evaluator's tiles were made from
         self.pso = PSO(cfg.pso, self.model.lower, self.model.upper, self.model)
         self.amplitudes = disturbance_amplitudes(cfg.init)
         self.previous: np.ndarray | None = None  # (23,) float32-rounded pose of the last tracked frame
@@ -423,7 +424,11 @@ class Tracker:
                   rng: np.random.Generator, generations: int | None = None,
                   flm: FrameLandmarks | None = None) -> Swarm:
         roi = self._roi(obs, self.model.forward(initial[0]).keypoints[0])
-        self.evaluator.set_observation(self.objective.prepare(obs.depth_mm, obs.mask, roi, self.tile))
+        if self._tiled_for is None or self._tiled_for[0] is not obs or self._tiled_for[1] != roi:
+            # a search on the same observation and box as the last one (the frame's search after the check
+            # of the landmarks' fit) reuses its tiles, and the workers keep theirs
+            self.evaluator.set_observation(self.objective.prepare(obs.depth_mm, obs.mask, roi, self.tile))
+            self._tiled_for = (obs, roi)
         oc = self.cfg.objective
         with_landmarks = flm is not None and flm.found and oc.lambda4 > 0
 
