@@ -645,6 +645,8 @@ def test_bench_render_cli(tmp_path):
         b = result["backends"][name]
         assert set(b["tiled_ms_per_hypothesis"]) == {"16", "64"}
         assert all(v > 0 for v in b["tiled_ms_per_hypothesis"].values())
+        assert set(b["mesh_tiled_ms_per_hypothesis"]) == {"16", "64"}  # ray-cast against meshes, one run
+        assert all(v > 0 for v in b["mesh_tiled_ms_per_hypothesis"].values())
         assert b["naive_ms_per_hypothesis"] > 0 and b["speedup_vs_naive"] > 0  # how much faster: docs/benchmarks.md
         assert b["naive_programs"] <= 2
     assert main(["bench", "render", "--tile", "4x4"]) == 2

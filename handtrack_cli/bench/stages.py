@@ -115,6 +115,12 @@ def _benchmark_backend(backend: str, counts: tuple[int, ...], tile: tuple[int, i
         naive = transforms[:naive_hypotheses]
         result["full_frame_instanced_ms"] = 1e3 * _timed(lambda: [r.render_full(t) for t in naive],
                                                          max(1, passes // 4)) / len(naive)
+    # the same passes with the primitives drawn as meshes (render.raycast = false), in the same process
+    with DepthRenderer(model, width, height, intrinsics, tile=tile, max_tiles=max(counts), backend=backend,
+                       raycast=False) as r:
+        r.render_tiles(transforms[:1], roi)
+        result["mesh_tiled_ms_per_hypothesis"] = {
+            str(p): 1e3 * _timed(lambda p=p: r.render_tiles(transforms[:p], roi), passes) / p for p in counts}
     with ShadedRenderer(width, height, intrinsics, backend=backend, z_near=0.1, z_far=8.0) as s:
         result["naive_ms_per_hypothesis"] = 1e3 * _timed(lambda: [s.render_depth(model, t) for t in naive],
                                                          max(1, passes // 4)) / len(naive)
@@ -132,7 +138,7 @@ def benchmark_render(backends: Sequence[str] = BACKENDS, counts: Sequence[int] =
     """Time the depth renderers; each backend in its own fresh process (one GL platform per process).
 
     Per backend: ms per hypothesis of :meth:`DepthRenderer.render_tiles` for
-    each of ``counts`` hypotheses in one pass (the real hand model, a
+    each of ``counts`` hypotheses in one pass, ray-cast and (``mesh_...``) as meshes (the real hand model, a
     generation around the open palm, the ROI of its keypoints); the naive
     way of the thesis -- one full ``width x height`` pyrender depth render and
     read-back per hypothesis (37 mesh nodes, program cache fixed) -- and one

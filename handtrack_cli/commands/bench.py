@@ -58,18 +58,21 @@ def bench_render(gl, tile, passes, as_json, config_path, markdown=None):
              f"median of {passes} passes"]
     for name, b in result["backends"].items():
         tiled = ", ".join(f"{p} hyps {ms:.3f} ms" for p, ms in b["tiled_ms_per_hypothesis"].items())
+        mesh = ", ".join(f"{p} hyps {ms:.3f} ms" for p, ms in b["mesh_tiled_ms_per_hypothesis"].items())
         lines += [f"{name:9s} {b['renderer']} ({b['gl_version']})",
-                  f"          tiled, per hypothesis: {tiled}",
+                  f"          tiled, per hypothesis: {tiled} (as meshes: {mesh})",
                   f"          naive (one pyrender 640x480 render + read-back per hypothesis): "
                   f"{b['naive_ms_per_hypothesis']:.3f} ms; one instanced full frame: "
                   f"{b['full_frame_instanced_ms']:.3f} ms",
                   f"          ratio naive / tiled: {b['speedup_vs_naive']:.1f}x "
                   f"(full frame / tiled: {b['speedup_vs_full_frame_instanced']:.1f}x)"]
     counts = list(next(iter(result["backends"].values()))["tiled_ms_per_hypothesis"])
-    rows = [f"| backend | {' | '.join(f'{c} hyps / pass' for c in counts)} | naive | full frame, instanced | "
-            f"naive / tiled ({counts[-1]}) |", "|---|" + "---|" * (len(counts) + 3)]
+    rows = [f"| backend | {' | '.join(f'{c} hyps / pass' for c in counts)} | "
+            f"{' | '.join(f'{c} hyps / pass, meshes' for c in counts)} | naive | full frame, instanced | "
+            f"naive / tiled ({counts[-1]}) |", "|---|" + "---|" * (2 * len(counts) + 3)]
     for name, b in result["backends"].items():
-        tiled = " | ".join(f"{ms:.3f} ms" for ms in b["tiled_ms_per_hypothesis"].values())
+        tiled = " | ".join(f"{ms:.3f} ms" for ms in [*b["tiled_ms_per_hypothesis"].values(),
+                                                      *b["mesh_tiled_ms_per_hypothesis"].values()])
         rows.append(f"| {name} ({b['renderer']}) | {tiled} | {b['naive_ms_per_hypothesis']:.2f} ms | "
                     f"{b['full_frame_instanced_ms']:.2f} ms | {b['speedup_vs_naive']:.1f}x |")
     _publish(result, "\n".join(lines), as_json, markdown, "render", "Depth rendering, measured (`handtrack bench render`)",
