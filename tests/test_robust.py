@@ -222,6 +222,50 @@ def test_mask_with_the_face_behind_the_hand(tmp_path):
     assert np.sum((np.abs(depth - hand_z) < 25) & ~mask) < 0.1 * mask.sum()
 
 
+def test_contact_shift_is_the_least_move_out_of_every_ellipsoid():
+    """``contact_shift`` moves points just out of a sphere along the direction given, past a second one on the
+    way, and not at all when they are clear."""
+    from handtrack_cli.synth.random_scene import contact_shift
+
+    unit = [(np.zeros(3), (0.1, 0.1, 0.1))]
+    points = np.array([[0.05, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    assert contact_shift(points, np.array([1.0, 0.0, 0.0]), unit, gap_m=0.0) == pytest.approx(0.1)
+    assert contact_shift(points, np.array([1.0, 0.0, 0.0]), unit, gap_m=0.01) == pytest.approx(0.11)
+    assert contact_shift(points + [0.3, 0, 0], np.array([1.0, 0.0, 0.0]), unit) == 0.0
+    second = unit + [(np.array([0.18, 0.0, 0.0]), (0.05, 0.05, 0.05))]  # the way out leads into another
+    assert contact_shift(points, np.array([1.0, 0.0, 0.0]), second, gap_m=0.0) == pytest.approx(0.23)
+
+
+@pytest.mark.parametrize("name", ["fist-start-random", "other-hand-green-wave"])
+def test_suite_hand_never_enters_the_head(name):
+    """In the suite's sequences whose drawn motion drives the hand into the face touching it, no frame has the
+    hand's surface inside the head: it stops at the cheek, and the frames before that are unchanged."""
+    from handtrack_cli.synth import motion_poses
+    from handtrack_cli.synth.random_scene import CONTACT_GAP_M, head_centre
+    from handtrack_cli.synth.scene import SceneLayout
+    from handtrack_cli.synth.writer import _clear_of
+
+    seq = next(s for s in robust_suite.ROBUST_SUITE if s.name == name)
+    spec = draw_scene(seq.seed, **seq.scene)
+    hand = RandomHand(seq.seed, spec.handedness)
+    mirror = -1.0 if spec.handedness == "left" else 1.0
+    p0 = start_pose(open_pose(hand.skeleton, 0.6, intrinsics_for_size(640, 480), 640, 480), spec.start,
+                    hand.skeleton, mirror)
+    poses = motion_poses(seq.motion, 40, 30.0, p0, hand.skeleton, np.random.default_rng([seq.seed, 0]), mirror)
+    layout = SceneLayout()
+    centre0 = hand.keypoints(poses[:1])[0].mean(axis=0)
+    head = head_centre(spec, centre0, layout.head_centre_m, mirror)
+    grown = np.asarray(layout.head_radii_m) + CONTACT_GAP_M
+    inside = [np.sum(((hand.posed_mesh(p).vertices - head) / grown) ** 2, axis=1) < 1 for p in poses]
+    assert spec.face == "touching" and sum(map(np.any, inside)) >= 10       # the drawn motion enters the head
+    moved, shift = _clear_of(poses, [(head, layout.head_radii_m)], centre0 - head, lambda p: hand.posed_mesh(p).vertices)
+    for p in moved:
+        assert not np.any(np.sum(((hand.posed_mesh(p).vertices - head) / grown) ** 2, axis=1) < 1 - 1e-9)
+    clear = ~np.array([np.any(i) for i in inside])
+    assert np.array_equal(moved[clear], poses[clear]) and np.all(shift[~clear] > 0)
+    assert np.max(np.abs(np.diff(shift))) < 0.03                           # it stops, it does not jump
+
+
 def test_suite_sequences_are_reproducible_bit_for_bit(tmp_path):
     """A suite sequence synthesised twice from its seed gives identical rgb, depth, mask and ground truth files."""
     from handtrack_cli.synth import hand_shape

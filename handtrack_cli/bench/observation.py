@@ -88,10 +88,14 @@ def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str) -> list[flo
 
 
 def depth_only_copy(src: Path, dst: Path) -> Path:
-    """A depth-only session (formats.md 1, ``streams = ["depth"]``) of ``src``'s depth and ground truth."""
+    """A depth-only session (formats.md 1, ``streams = ["depth"]``) of ``src``'s depth and ground truth
+    (made again when ``src``'s ground truth is not the copy's: the sequence was synthesised again)."""
     src, dst = Path(src), Path(dst)
+    truth = src / "ground_truth.h5"
     if (dst / "session.json").exists():
-        return dst
+        if not truth.exists() or (dst / truth.name).exists() and (dst / truth.name).stat().st_mtime == truth.stat().st_mtime:
+            return dst
+        shutil.rmtree(dst)
     dst.mkdir(parents=True, exist_ok=True)
     shutil.copytree(src / "depth", dst / "depth", dirs_exist_ok=True)
     if (src / "ground_truth.h5").exists():

@@ -179,13 +179,21 @@ register_method("tracker", run_tracker, uses_budget=True)
 # Sequences and scores
 # ============================================================================================
 
+def _synth_version(path: Path) -> int | None:
+    """The ``version`` of a ``synth.json`` (None when it is missing or unreadable)."""
+    try:
+        return int(json.loads(path.read_text()).get("version"))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None
+
+
 def make_robust_sequence(root: Path, seq: SuiteSequence, frames: int = ROBUST_FRAMES,
                          size: tuple[int, int] = (640, 480), backend: str = "osmesa") -> Path:
     """Synthesise ``seq`` under ``root`` (made once; reused when its ``synth.json`` is there)."""
-    from ..synth import SYNTH_INFO, draw_scene, synthesize
+    from ..synth import SYNTH_INFO, SYNTH_VERSION, draw_scene, synthesize
 
     out = Path(root) / f"robust-{seq.name}-s{seq.seed}-{frames}f-{size[0]}x{size[1]}"
-    if not (out / SYNTH_INFO).exists() or not (out / "ground_truth.h5").exists():
+    if not (out / "ground_truth.h5").exists() or _synth_version(out / SYNTH_INFO) != SYNTH_VERSION:
         synthesize(out, seq.motion, frames, seq.seed, size=size, noise="kinect", hand_shape="random",
                    scene="random", scene_spec=draw_scene(seq.seed, **seq.scene), backend=backend, overwrite=True)
     return out

@@ -187,10 +187,52 @@ def head_centre(spec: SceneSpec, hand_centre_m: np.ndarray, default_m, mirror: f
     return d
 
 
+#: the gap (m) left between the hand and a face or ball it would otherwise enter
+CONTACT_GAP_M = 0.002
+#: the ball's radius (m)
+BALL_RADIUS_M = 0.04
+
+
+def ball_centre(hand_centre_m: np.ndarray, mirror: float) -> np.ndarray:
+    """Centre (3,) m of the skin-coloured ball: below the hand on the little-finger side, 5 cm farther."""
+    return np.asarray(hand_centre_m, dtype=np.float64) + np.array([-0.13 * mirror, 0.11, 0.05])
+
+
+def contact_shift(points_m: np.ndarray, direction: np.ndarray, ellipsoids, gap_m: float = CONTACT_GAP_M) -> float:
+    """How far (m) to move ``points_m`` (P, 3) along the unit ``direction`` (3,) so that none lies inside any of
+    ``ellipsoids`` (pairs of centre (3,) and radii (3,) m, each grown by ``gap_m``); 0 when none does.
+
+    A solid hand cannot enter a head or a ball: where the drawn motion would
+    put it there, the hand stops at the surface instead (touching it). The
+    shift is the least ``t >= 0`` outside every point's interval of ``t``
+    inside an ellipsoid, so a point that would enter one on the way is
+    counted too; it varies continuously with the points, so a smooth motion
+    stays smooth.
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    starts, ends = [], []
+    for centre, radii in ellipsoids:   # a few obstacles; the points are vectorised
+        r = np.asarray(radii, dtype=np.float64) + gap_m
+        q, e = (p - np.asarray(centre, dtype=np.float64)) / r, d / r
+        a, b, c = e @ e, 2.0 * (q @ e), np.einsum("ij,ij->i", q, q) - 1.0
+        disc = b * b - 4.0 * a * c
+        hit = disc > 0
+        root = np.sqrt(disc[hit])
+        starts.append((-b[hit] - root) / (2 * a))
+        ends.append((-b[hit] + root) / (2 * a))
+    t0, t1 = np.concatenate(starts), np.concatenate(ends)
+    keep = t1 > 0
+    t0, t1 = t0[keep], t1[keep]
+    candidates = np.concatenate([[0.0], t1])
+    free = ~np.any((t0[None] < candidates[:, None]) & (candidates[:, None] < t1[None]), axis=1)
+    return float(candidates[free].min())   # the largest end is always free
+
+
 def ball_mesh(spec: SceneSpec, hand_centre_m: np.ndarray, mirror: float) -> trimesh.Trimesh:
-    """A skin-coloured ball (4 cm radius) below the hand on the little-finger side, 5 cm farther."""
-    m = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
-    m.apply_translation(np.asarray(hand_centre_m) + np.array([-0.13 * mirror, 0.11, 0.05]))
+    """A skin-coloured ball (:data:`BALL_RADIUS_M`) at :func:`ball_centre`."""
+    m = trimesh.creation.icosphere(subdivisions=3, radius=BALL_RADIUS_M)
+    m.apply_translation(ball_centre(hand_centre_m, mirror))
     return m
 
 
@@ -201,4 +243,4 @@ def other_hand_place(hand_centre_m: np.ndarray, mirror: float) -> np.ndarray:
 
 __all__ = ["SKIN_TONES", "CASTS", "EXPOSURE_RANGE", "FACE_PLACES", "FOREARMS", "DISTRACTORS", "START_POSES",
            "HANDEDNESS", "SCENE_LIGHT", "SceneSpec", "draw_scene", "sensor_colour", "uv_of", "mahalanobis_radius", "tone_table",
-           "head_centre", "ball_mesh", "other_hand_place"]
+           "head_centre", "CONTACT_GAP_M", "BALL_RADIUS_M", "ball_centre", "contact_shift", "ball_mesh", "other_hand_place"]

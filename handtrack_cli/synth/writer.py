@@ -65,7 +65,17 @@ from ..pose import POS, named_pose
 from .hand_shape import RandomHand
 from .motion import MOTIONS, motion_poses, open_pose, start_pose
 from .noise import NOISE_MODELS, KinectNoise, exact_depth, kinect_depth, sensor_rgb
-from .random_scene import SCENE_LIGHT, ball_mesh, draw_scene, head_centre, other_hand_place, sensor_colour
+from .random_scene import (
+    BALL_RADIUS_M,
+    SCENE_LIGHT,
+    ball_centre,
+    ball_mesh,
+    contact_shift,
+    draw_scene,
+    head_centre,
+    other_hand_place,
+    sensor_colour,
+)
 from .scene import (
     SceneLayout,
     _mirror,
@@ -92,6 +102,8 @@ SCENES = ("default", "random")
 MASK_DIR = "mask"
 #: what the synthesiser drew (hand shape, scene), beside session.json
 SYNTH_INFO = "synth.json"
+#: ``synth.json``'s version: 2 since a hand no longer enters the face or the ball (the contact rule)
+SYNTH_VERSION = 2
 
 
 @dataclass
@@ -144,6 +156,18 @@ def read_true_mask(session_dir: str | Path, index: int) -> np.ndarray | None:
     if mask is None or mask.ndim != 2:
         raise SessionError(f"{path.name}: not an 8-bit single-channel mask", path.parent)
     return mask > 127
+
+
+def _clear_of(poses: np.ndarray, obstacles, away: np.ndarray, surface: Callable) -> tuple[np.ndarray, np.ndarray]:
+    """``poses`` (N, 23) with each frame's hand moved along ``away`` (3,) just out of the ``obstacles``
+    (ellipsoids: centre, radii m) it would enter (:func:`~handtrack_cli.synth.random_scene.contact_shift`),
+    and the shifts (N,) m; ``surface(pose)`` gives the posed hand's surface points (P, 3) m. Frames clear of
+    them are unchanged."""
+    direction = np.asarray(away, dtype=np.float64) / np.linalg.norm(away)
+    shift = np.array([contact_shift(surface(pose), direction, obstacles) for pose in poses])  # a loop over frames
+    out = np.array(poses, dtype=np.float64, copy=True)
+    out[shift > 0, POS] += shift[shift > 0, None] * direction
+    return out, shift
 
 
 def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_scale: float = 1.0,
@@ -217,19 +241,25 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
     if spec is not None:
         p0 = start_pose(p0, spec.start, skeleton, mirror)
     poses = motion_poses(motion, frames, fps, p0, skeleton, motion_rng, mirror)
+    centre0 = (hand.keypoints(poses[:1]) if hand is not None else model.forward(poses[:1]).keypoints)[0].mean(axis=0)
+    head = (head_centre(spec, centre0, layout.head_centre_m, mirror) if spec is not None
+            else _mirror(layout.head_centre_m, mirror))
+    obstacles = [(head, layout.head_radii_m), (head + np.asarray(layout.hair_offset_m), layout.hair_radii_m)]
+    if spec is not None and spec.distractor == "ball":
+        obstacles.append((ball_centre(centre0, mirror), (BALL_RADIUS_M,) * 3))
+    poses, contact = _clear_of(poses, obstacles, centre0 - head,
+                      (lambda pose: hand.posed_mesh(pose).vertices) if hand is not None
+                      else (lambda pose: model.mesh(pose, resolution=1).vertices))
     if hand is not None:
         keypoints, transforms = hand.keypoints(poses), None
     else:
         kinematics = model.forward(poses)
         keypoints, transforms = kinematics.keypoints, kinematics.primitive_transforms
-    centre0 = keypoints[0].mean(axis=0)
     if spec is not None:
         tone = np.asarray(spec.skin_rgb, dtype=np.float64)
-        head = head_centre(spec, centre0, layout.head_centre_m, mirror)
-        head[0] *= mirror   # scene_meshes mirrors x again
         layout = dataclasses.replace(layout, hand_rgb=tuple(int(c) for c in tone),
                                      face_rgb=tuple(int(c) for c in np.round(tone * 0.96)),
-                                     head_centre_m=tuple(float(c) for c in head),
+                                     head_centre_m=tuple(float(c) for c in _mirror(head, mirror)),  # mirrored back
                                      bare_wrist_m=1.0 if spec.forearm == "bare" else layout.bare_wrist_m)
     elbow = p0[POS] + _mirror(layout.elbow_offset_m, mirror)
     source = (f"handtrack {__version__} synth: motion={motion} frames={frames} seed={seed} fps={fps:g} "
@@ -252,12 +282,15 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
             other = RandomHand((seed if hand_seed is None else int(hand_seed)) + 7919, other_side)
             other_pose = named_pose("open-palm" if seed % 2 else "fist", other_hand_place(centre0, mirror))
             static.append((other.posed_mesh(other_pose), hand_rgb, np.eye(4)))
-        info = {"format": "handtrack-synth", "version": 1, "source": source, "hand_shape": hand_shape,
+        info = {"format": "handtrack-synth", "version": SYNTH_VERSION, "source": source, "hand_shape": hand_shape,
                 "hand": hand.describe() if hand is not None else {"shape": "model", "hand_scale": float(hand_scale),
                                                                   "handedness": handedness},
                 "scene": spec.to_dict() if spec is not None else {"scene": "default"},
                 "mask": f"{MASK_DIR}/NNNNNN.png: 8-bit, 255 where the hand (wrist to fingertips, no forearm) is the "
-                        "visible surface"}
+                        "visible surface",
+                "contact": {"frames_moved": int(np.count_nonzero(contact)), "max_shift_m": float(contact.max()),
+                            "rule": "a hand that would enter the face or the ball is moved out along the line from "
+                                    "the face to the first frame's hand, to touch it"}}
         with SessionWriter(out, width, height, intr, fps=fps, device="synthetic", notes=source,
                            overwrite=overwrite) as writer:
             (out / SYNTH_INFO).write_text(json.dumps(info, indent=1, default=float))
