@@ -266,6 +266,20 @@ def test_suite_hand_never_enters_the_head(name):
     assert np.max(np.abs(np.diff(shift))) < 0.03                           # it stops, it does not jump
 
 
+def test_true_mask_ends_at_the_wrist():
+    """With the frame's keypoints the true mask leaves out the surface on the forearm's side of the wrist's plane."""
+    from handtrack_cli.camera import Intrinsics
+    from handtrack_cli.synth import true_hand_mask
+
+    depth = np.full((20, 20), 0.5)
+    keypoints = np.zeros((21, 3))
+    keypoints[:, 2] = 0.5
+    keypoints[9, 1] = -0.05                                         # the fingers point up the image
+    mask = true_hand_mask(depth, depth, intrinsics=Intrinsics(100.0, 100.0, 9.5, 9.5), keypoints_m=keypoints)
+    assert mask[:10].all() and not mask[10:].any()
+    assert true_hand_mask(depth, depth).all()                       # without keypoints: the whole surface
+
+
 def test_suite_sequences_are_reproducible_bit_for_bit(tmp_path):
     """A suite sequence synthesised twice from its seed gives identical rgb, depth, mask and ground truth files."""
     from handtrack_cli.synth import hand_shape

@@ -102,7 +102,8 @@ SCENES = ("default", "random")
 MASK_DIR = "mask"
 #: what the synthesiser drew (hand shape, scene), beside session.json
 SYNTH_INFO = "synth.json"
-#: ``synth.json``'s version: 2 since a hand no longer enters the face or the ball (the contact rule)
+#: ``synth.json``'s version: 2 since a hand no longer enters the face or the ball (the contact rule) and the
+#: true mask ends at the wrist
 SYNTH_VERSION = 2
 
 
@@ -137,10 +138,25 @@ def _write_mask(out: Path, index: int, mask: np.ndarray) -> None:
         raise SessionError(f"cannot write {path}", out)
 
 
-def true_hand_mask(scene_depth_m: np.ndarray, hand_depth_m: np.ndarray, tolerance_m: float = 5e-4) -> np.ndarray:
+def true_hand_mask(scene_depth_m: np.ndarray, hand_depth_m: np.ndarray, tolerance_m: float = 5e-4,
+                   intrinsics: Intrinsics | None = None, keypoints_m: np.ndarray | None = None) -> np.ndarray:
     """Pixels (H, W) bool where the hand is the visible surface: rendered alone it is there, and the
-    whole scene's depth is the hand's (nothing in front of it)."""
-    return (hand_depth_m > 0) & (np.abs(scene_depth_m - hand_depth_m) <= tolerance_m)
+    whole scene's depth is the hand's (nothing in front of it).
+
+    With ``intrinsics`` and the frame's ``keypoints_m`` (21, 3), the hand ends
+    at the wrist: surface points on the forearm's side of the plane through
+    the wrist keypoint normal to the palm's axis (wrist to middle MCP) are
+    left out, as the tracker's model ends there (a random hand's surface
+    runs on 2-4 cm into the forearm).
+    """
+    mask = (hand_depth_m > 0) & (np.abs(scene_depth_m - hand_depth_m) <= tolerance_m)
+    if intrinsics is None or keypoints_m is None:
+        return mask
+    v, u = np.nonzero(mask)
+    points = intrinsics.backproject(u.astype(np.float64), v.astype(np.float64), hand_depth_m[v, u].astype(np.float64))
+    forearm = (points - keypoints_m[0]) @ (keypoints_m[9] - keypoints_m[0]) < 0
+    mask[v[forearm], u[forearm]] = False
+    return mask
 
 
 def read_true_mask(session_dir: str | Path, index: int) -> np.ndarray | None:
@@ -287,7 +303,8 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
                                                                   "handedness": handedness},
                 "scene": spec.to_dict() if spec is not None else {"scene": "default"},
                 "mask": f"{MASK_DIR}/NNNNNN.png: 8-bit, 255 where the hand (wrist to fingertips, no forearm) is the "
-                        "visible surface",
+                        "visible surface; it ends at the plane through the wrist keypoint normal to the line from "
+                        "the wrist to the middle finger's MCP",
                 "contact": {"frames_moved": int(np.count_nonzero(contact)), "max_shift_m": float(contact.max()),
                             "rule": "a hand that would enter the face or the ball is moved out along the line from "
                                     "the face to the first frame's hand, to touch it"}}
@@ -312,7 +329,7 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
                 else:
                     depth = exact_depth(z)
                 writer.write(rgb, depth, timestamp_s=i / fps)
-                _write_mask(out, i, true_hand_mask(z, z_hand))
+                _write_mask(out, i, true_hand_mask(z, z_hand, intrinsics=intr, keypoints_m=keypoints[i]))
                 written += 1
                 if written % 10 == 0:
                     writer.flush()
