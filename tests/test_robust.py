@@ -332,3 +332,16 @@ def test_bench_accuracy_robust_cli(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 1000
     bad = runner.invoke(cli, args[:4] + ["--sequence", "nope"])
     assert bad.exit_code != 0 and "unknown sequence" in str(bad.exception)
+
+
+def test_bench_observe_robust_reports_the_fitted_mask(tmp_path):
+    """``robust_observation_suite`` on a short kind sequence reports the IoU of the S_O the swarm fitted, a frame's
+    true mask against what the tracker saw, and shows it in its table."""
+    from handtrack_cli.bench.observation import robust_observation_markdown, robust_observation_suite
+
+    r = robust_observation_suite(tmp_path, frames=3, sequences=("shape-only-wave",), depth_track=False)
+    row = r["rows"][0]
+    assert 0.8 < row["iou_fitted_after"] <= 1.0 and 0.8 < row["iou_after_colour"] <= 1.0
+    assert row["error_after_mm"] < 30
+    table = robust_observation_markdown(r)
+    assert "IoU fitted" in table and f"{row['iou_fitted_after']:.3f}" in table

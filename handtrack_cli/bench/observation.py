@@ -202,15 +202,22 @@ def observation_markdown(result: dict) -> str:
 # On the robust suite (issue 14): random hands in random scenes, with their true masks
 # --------------------------------------------------------------------------------------------
 
-def _robust_run(session_dir: Path, cfg: Config, record: dict) -> dict:
-    """One tracking run scored like the robust suite: mean error (mm, tracked frames), % under 50 mm, % tracked."""
+def _robust_run(session_dir: Path, cfg: Config, record: dict, truth: np.ndarray) -> dict:
+    """One tracking run scored like the robust suite: mean error (mm, tracked frames), % under 50 mm, % tracked,
+    and ``iou_fitted``: the mean IoU against ``truth`` (N, H, W) of the S_O each frame's swarm fitted (the
+    candidate cut at the previous pose's wrist, ``tracking.forearm_cut_m``; 0 on a frame without a hand)."""
     from ..io import read_ground_truth
     from . import robust
 
     gt = read_ground_truth(Path(session_dir) / "ground_truth.h5")
-    out = robust.run_tracker(Path(session_dir), cfg, record)
+    ious = []
+
+    def observed(frame_index: int, obs) -> None:
+        ious.append(0.0 if obs is None else _iou(obs.mask, truth[frame_index]))
+
+    out = robust.run_tracker(Path(session_dir), cfg, record, observed=observed)
     errors, _ = robust.frame_errors(out, gt.frame_index, gt.keypoints)
-    return robust.score(errors)
+    return {**robust.score(errors), "iou_fitted": float(np.mean(ious)) if ious else None}
 
 
 def robust_observation_suite(root: Path, frames: int | None = None, budget: str = "default",
@@ -248,7 +255,8 @@ def robust_observation_suite(root: Path, frames: int | None = None, budget: str 
             if depth_track:
                 runs.append(("after_depth", cfg_after, depth_only_copy(path, path.parent / (path.name + "-depth"))))
             for name, cfg, session_dir in runs:
-                r = _robust_run(session_dir, cfg, record)
+                r = _robust_run(session_dir, cfg, record, truth)
+                row[f"iou_fitted_{name}"] = r["iou_fitted"]
                 row[f"error_{name}_mm"] = r["mean_mm"]
                 row[f"tracked_{name}_pct"] = r["pct_tracked"]
                 row[f"below50_{name}_pct"] = r["pct_below_50mm"]
@@ -272,13 +280,16 @@ def robust_observation_markdown(result: dict) -> str:
         f"random hands, skin tones, exposures and casts, faces beside, behind and touching the hand, bare "
         f"forearms, distractors). IoU of S_O against each session's true hand mask (`mask/`), mean over the "
         f"frames; *before* = the thesis's skin blobs with the fixed model (`segment.isolation = \"skin\"`, "
-        f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour."
+        f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour; the observation "
+        f"stage alone, as on a first frame. *Fitted*: the S_O the tracker's swarm fitted in each frame (the "
+        f"candidate found at the previous hand and cut at the previous pose's wrist, `tracking.forearm_cut_m`)."
         + (f" Tracking at {_budget_label(result['budget'])}: mean 21-keypoint error over the frames with an "
            f"estimate (mm) / % of frames under 50 mm / % of frames with an estimate." if track else ""),
         "",
         "| sequence | IoU before | IoU after | IoU after, depth only |"
+        + (" IoU fitted |" if track else "") + (" IoU fitted, depth only |" if depth else "")
         + (" error before | error after |" if track else "") + (" error after, depth only |" if depth else ""),
-        "|---|---|---|---|" + ("---|---|" if track else "") + ("---|" if depth else ""),
+        "|---|---|---|---|" + ("---|---|---|" if track else "") + ("---|---|" if depth else ""),
     ]
 
     def err(r, k):
@@ -289,6 +300,10 @@ def robust_observation_markdown(result: dict) -> str:
     for r in rows:
         line = f"| {r['motion']} | {_f(r['iou_before_colour'])} | {_f(r['iou_after_colour'])} | {_f(r['iou_after_depth'])} |"
         if track:
+            line += f" {_f(r.get('iou_fitted_after'))} |"
+        if depth:
+            line += f" {_f(r.get('iou_fitted_after_depth'))} |"
+        if track:
             line += f" {err(r, 'before')} | {err(r, 'after')} |"
         if depth:
             line += f" {err(r, 'after_depth')} |"
@@ -297,6 +312,10 @@ def robust_observation_markdown(result: dict) -> str:
         mean = lambda k: float(np.mean([r[k] for r in rows if r.get(k) is not None]))  # noqa: E731
         line = (f"| **all** | **{mean('iou_before_colour'):.3f}** | **{mean('iou_after_colour'):.3f}** | "
                 f"**{mean('iou_after_depth'):.3f}** |")
+        if track:
+            line += f" **{mean('iou_fitted_after'):.3f}** |"
+        if depth:
+            line += f" **{mean('iou_fitted_after_depth'):.3f}** |"
         if track:
             line += "".join(f" **{mean(f'below50_{k}_pct'):.0f}% < 50 mm** |" for k in ("before", "after"))
         if depth:

@@ -159,12 +159,14 @@ def sequence_config(base: Config, sequence: dict, budget: str | None = None) -> 
     return base.override(over)
 
 
-def run_tracker(session_dir: Path, cfg: Config, sequence: dict) -> MethodOutput:
-    """The model-based tracker (:func:`~handtrack_cli.track.track_session`) over the whole session."""
+def run_tracker(session_dir: Path, cfg: Config, sequence: dict, observed: Callable | None = None) -> MethodOutput:
+    """The model-based tracker (:func:`~handtrack_cli.track.track_session`) over the whole session;
+    ``observed(frame_index, Observation or None)`` is told what each frame's swarm fitted."""
     from ..track import track_session
 
     s = Session(session_dir)
-    results = track_session(s, cfg, range(len(s)))
+    on_result = None if observed is None else (lambda r, tracker: observed(r.frame_index, tracker.last_observation))
+    results = track_session(s, cfg, range(len(s)), on_result=on_result)
     steady = results[1:] or results
     total = float(np.mean([r.timing.get("total", 0.0) for r in steady]))
     return MethodOutput(np.array([r.frame_index for r in results]), np.stack([r.keypoints for r in results]),

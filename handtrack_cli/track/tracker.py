@@ -213,6 +213,7 @@ class Tracker:
                                              max_tiles=max_tiles)
         self.evaluator = Evaluator(self.model, renderer, self.objective, workers=cfg.tracking.workers)
         self._tiled_for: tuple[Observation, Roi] | None = None  # what the evaluator's tiles were made from
+        self.last_observation: Observation | None = None  # what the last frame's swarm fitted (None: no hand)
         self.pso = PSO(cfg.pso, self.model.lower, self.model.upper, self.model)
         self.amplitudes = disturbance_amplitudes(cfg.init)
         self.previous: np.ndarray | None = None  # (23,) float32-rounded pose of the last tracked frame
@@ -326,6 +327,7 @@ class Tracker:
         prev_kp = None if self.previous is None else self.model.forward(self.previous).keypoints[0]
         obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp))
         timing = {"load": load_s, **obs.timing}
+        self.last_observation = None
         if not obs.hand_found:
             self.previous = self.before = None
             if self.landmarks is not None:
@@ -347,6 +349,7 @@ class Tracker:
                     prev_kp = self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut_m > 0:
             obs = cut_forearm(obs, prev_kp, self.intrinsics, self.cfg.tracking.forearm_cut_m)
+        self.last_observation = obs
         rng = np.random.default_rng([self.cfg.pso.seed, frame.index])
         t_opt = time.perf_counter()
         status = STATUS_TRACKED
@@ -616,13 +619,16 @@ def resume_extras(done: Poses) -> tuple[list[float], dict]:
 
 def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | None = None,
                   skin_model: SkinModel | None = None, resume: tuple | None = None, save_swarm: bool = False,
-                  progress=None, on_bad_frame=None, tracker: "Tracker | None" = None) -> list[FrameResult]:
+                  progress=None, on_bad_frame=None, tracker: "Tracker | None" = None,
+                  on_result=None) -> list[FrameResult]:
     """Track ``frames`` (indices, in order) of ``session``; each row goes to ``writer`` as it is made.
 
     ``resume`` = (pose, pose_before) of the rows already written (see
     :meth:`Tracker.resume_from`). ``progress`` wraps the frame iterator
-    (tqdm); ``on_bad_frame(BadFrame)`` is told of unreadable frames. Returns
-    the results (also when interrupted: what was done is already written).
+    (tqdm); ``on_bad_frame(BadFrame)`` is told of unreadable frames;
+    ``on_result(FrameResult, Tracker)`` of every frame done (the tracker's
+    ``last_observation`` is what that frame's swarm fitted). Returns the
+    results (also when interrupted: what was done is already written).
     """
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
@@ -642,6 +648,7 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) else None
             if isinstance(item, BadFrame):
                 tracker.resume_from(None)
+                tracker.last_observation = None
                 result = bad_frame_result(i, load_s)
                 if on_bad_frame:
                     on_bad_frame(item)
@@ -656,6 +663,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                                               result.swarm_hypotheses if save_swarm else None,
                                               result.swarm_scores if save_swarm else None))
             results.append(result)
+            if on_result is not None:
+                on_result(result, tracker)
     finally:
         if loader is not None:
             loader.shutdown(wait=True, cancel_futures=True)
