@@ -228,8 +228,11 @@ class TrackingConfig:
                           "the same rows as false", default=True)
     predict_motion: bool = _doc("also seed half the swarm around a constant-velocity prediction from the last "
                                 "two frames (beyond the thesis)", default=True)
-    forearm_cut_m: float = _doc("drop observed skin more than this beyond the previous pose's wrist, along the "
-                                "hand's axis (bare forearms; 0 = keep all)", default=0.005)
+    forearm_cut: bool = _doc("drop the observation beyond the previous pose's wrist, along the hand's axis (a bare "
+                             "forearm, the stub of arm a wrist cut leaves; beyond the thesis)", default=True)
+    forearm_cut_m: float = _doc("where that cut lies from the previous pose's wrist, metres: beyond it (> 0) or inside "
+                                "the palm (< 0: a tracked wrist that slid down the arm is not held there by the stub "
+                                "the cut leaves; 0.5.0, before +0.005)", default=-0.005)
 
 
 @dataclass(frozen=True)
@@ -237,7 +240,7 @@ class LandmarksConfig:
     """Learned hand landmarks (MediaPipe's model on LiteRT; beyond the thesis): start, recovery, E_lm, hand side and size."""
 
     enabled: bool = _doc("run the landmark network; false = the thesis's tracker as before (bit for bit with "
-                         "segment.isolation = skin, adapt.enabled = false, render.raycast = false)",
+                         "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005)",
                          default=True)
     model_dir: str = _doc("directory of hand_landmark_full.tflite; empty = $HANDTRACK_MODEL_DIR, else "
                           "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")
@@ -424,7 +427,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.particles >= 2 and cfg.init.generations >= 1, "init.particles", "must be >= 2 (generations >= 1)"),
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
-        (cfg.tracking.forearm_cut_m >= 0, "tracking.forearm_cut_m", "must be >= 0"),
+        (-0.05 <= cfg.tracking.forearm_cut_m <= 0.05, "tracking.forearm_cut_m", "must be within -0.05..0.05 m"),
         (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",
          "lambda4 must be >= 0 and landmark_cap > 0"),
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),

@@ -140,6 +140,18 @@ def test_forearm_cut_drops_skin_beyond_the_wrist_only():
     assert np.all(out.depth_mm[rows.max() + 1:] == 0) and np.all(out.depth_mm[:rows.max() + 1] == 500.0)
 
 
+def test_forearm_cut_inside_the_palm_with_a_negative_margin():
+    """A negative margin puts the cut that far before the wrist, towards the fingers."""
+    mask = np.ones((120, 160), bool)
+    keypoints = np.zeros((21, 3))
+    keypoints[:, 2] = 0.5
+    keypoints[9, :2] = [0.0, -0.05]
+    out = cut_forearm(_observation(mask), keypoints, K, margin_m=-0.005)
+    rows = np.nonzero(out.mask.any(axis=1))[0]
+    assert rows.max() == int(np.floor(K.cy - 0.005 * K.fx / 0.5))
+    assert np.all(out.depth_mm[rows.max() + 1:] == 0)
+
+
 def test_forearm_cut_does_nothing_when_the_hand_points_at_the_camera():
     """With the wrist -> MCP axis shorter than 10 pixels in the image, nothing is cut."""
     mask = np.ones((120, 160), bool)

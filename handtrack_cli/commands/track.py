@@ -45,7 +45,7 @@ from ._common import build_config, config_option, echo, progress, search_options
 @click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
               help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
                    "thesis's tracker as before this feature (bit for bit with its observation and meshes: "
-                   "segment.isolation = skin, adapt.enabled = false, render.raycast = false).")
+                   "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005).")
 @click.option("--resume", is_flag=True, help="Continue an interrupted OUTPUT from its last row.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUTPUT (without it, an existing file is kept).")
 @click.option("--save-swarm", is_flag=True, help="Also store each frame's last generation (for render-overlay --swarm).")

@@ -119,7 +119,9 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     The hand model has no forearm, so forearm skin in S_O pulls the silhouette
     term towards the elbow. With the previous pose's keypoints (21, 3), pixels
     farther than ``margin_m`` beyond the wrist along the wrist -> middle MCP
-    axis (measured in the image at the wrist's depth) leave S_O and D_O.
+    axis (measured in the image at the wrist's depth) leave S_O and D_O; a
+    negative ``margin_m`` puts the cut that far inside the palm (so a wrist
+    that slid down the arm is not kept there by the stub the cut leaves).
     Nothing is cut when the axis points at the camera (shorter than 10 pixels).
     """
     uv = intrinsics.project(keypoints[[0, 9]])

@@ -347,7 +347,7 @@ class Tracker:
                 self._learn_hand(flm, frame.index)
                 if self.hand_changed and self.previous is not None:
                     prev_kp = self.model.forward(self.previous).keypoints[0]
-        if prev_kp is not None and self.cfg.tracking.forearm_cut_m > 0:
+        if prev_kp is not None and self.cfg.tracking.forearm_cut:
             obs = cut_forearm(obs, prev_kp, self.intrinsics, self.cfg.tracking.forearm_cut_m)
         self.last_observation = obs
         rng = np.random.default_rng([self.cfg.pso.seed, frame.index])
