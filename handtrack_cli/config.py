@@ -232,7 +232,7 @@ class TrackingConfig:
                              "forearm, the stub of arm a wrist cut leaves; beyond the thesis)", default=True)
     forearm_cut_m: float = _doc("where that cut lies from the previous pose's wrist, metres: beyond it (> 0) or inside "
                                 "the palm (< 0: a tracked wrist that slid down the arm is not held there by the stub "
-                                "the cut leaves; 0.5.0, before +0.005)", default=-0.005)
+                                "the cut leaves; 0.5.0, before +0.005)", default=-0.01)
 
 
 @dataclass(frozen=True)
