@@ -345,3 +345,20 @@ def test_bench_observe_robust_reports_the_fitted_mask(tmp_path):
     assert row["error_after_mm"] < 30
     table = robust_observation_markdown(r)
     assert "IoU fitted" in table and f"{row['iou_fitted_after']:.3f}" in table
+
+
+def test_depth_only_copy_follows_its_source(tmp_path):
+    """A depth-only copy is kept while its source's ground truth is the one copied, and made again when the
+    source is synthesised again."""
+    import os
+
+    from handtrack_cli.bench.observation import depth_only_copy
+
+    src = synthesize(tmp_path / "s", "wave", 2, 3, size=(96, 72)).path
+    dst = depth_only_copy(src, tmp_path / "s-depth")
+    assert json.loads((dst / "session.json").read_text())["streams"] == ["depth"]
+    (dst / "marker").write_text("kept")
+    assert depth_only_copy(src, dst) == dst and (dst / "marker").exists()
+    os.utime(src / "ground_truth.h5", (1.0, 1.0))                    # the source was made again
+    depth_only_copy(src, dst)
+    assert not (dst / "marker").exists() and (dst / "ground_truth.h5").stat().st_mtime == 1.0

@@ -93,7 +93,8 @@ def depth_only_copy(src: Path, dst: Path) -> Path:
     src, dst = Path(src), Path(dst)
     truth = src / "ground_truth.h5"
     if (dst / "session.json").exists():
-        if not truth.exists() or (dst / truth.name).exists() and (dst / truth.name).stat().st_mtime == truth.stat().st_mtime:
+        copied = dst / truth.name
+        if not truth.exists() or (copied.exists() and copied.stat().st_mtime == truth.stat().st_mtime):
             return dst
         shutil.rmtree(dst)
     dst.mkdir(parents=True, exist_ok=True)

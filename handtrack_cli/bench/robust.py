@@ -191,7 +191,8 @@ def _synth_version(path: Path) -> int | None:
 
 def make_robust_sequence(root: Path, seq: SuiteSequence, frames: int = ROBUST_FRAMES,
                          size: tuple[int, int] = (640, 480), backend: str = "osmesa") -> Path:
-    """Synthesise ``seq`` under ``root`` (made once; reused when its ``synth.json`` is there)."""
+    """Synthesise ``seq`` under ``root`` (made once; reused while its ``synth.json`` is of this
+    :data:`~handtrack_cli.synth.SYNTH_VERSION`)."""
     from ..synth import SYNTH_INFO, SYNTH_VERSION, draw_scene, synthesize
 
     out = Path(root) / f"robust-{seq.name}-s{seq.seed}-{frames}f-{size[0]}x{size[1]}"

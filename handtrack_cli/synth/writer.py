@@ -263,9 +263,9 @@ def synthesize(out: str | Path, motion: str, frames: int, seed: int, *, hand_sca
     obstacles = [(head, layout.head_radii_m), (head + np.asarray(layout.hair_offset_m), layout.hair_radii_m)]
     if spec is not None and spec.distractor == "ball":
         obstacles.append((ball_centre(centre0, mirror), (BALL_RADIUS_M,) * 3))
-    poses, contact = _clear_of(poses, obstacles, centre0 - head,
-                      (lambda pose: hand.posed_mesh(pose).vertices) if hand is not None
-                      else (lambda pose: model.mesh(pose, resolution=1).vertices))
+    surface = ((lambda pose: hand.posed_mesh(pose).vertices) if hand is not None
+               else (lambda pose: model.mesh(pose, resolution=1).vertices))
+    poses, contact = _clear_of(poses, obstacles, centre0 - head, surface)
     if hand is not None:
         keypoints, transforms = hand.keypoints(poses), None
     else:
