@@ -211,15 +211,20 @@ def test_every_variation_writes_valid_ground_truth_and_true_masks(tmp_path):
 
 
 def test_mask_with_the_face_behind_the_hand(tmp_path):
-    """With the face behind the hand the true mask is the hand's own silhouette where nothing occludes it."""
+    """With the face behind the hand the true mask is the hand's own silhouette, up to the wrist, where nothing
+    occludes it."""
     spec = dataclasses.replace(draw_scene(1), face="behind", distractor="none", start="open-palm")
     res = synthesize(tmp_path / "b", "static", 1, 11, size=(96, 72), hand_shape="random", scene="random",
                      scene_spec=spec, noise="none")
     mask = cv2.imread(str(res.path / "mask" / "000000.png"), cv2.IMREAD_UNCHANGED) > 0
     depth = cv2.imread(str(res.path / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED).astype(float)
-    hand_z = res.keypoints[0][:, 2].mean() * 1000.0
+    kp = res.keypoints[0]
+    hand_z = kp[:, 2].mean() * 1000.0
     assert np.all(np.abs(depth[mask] - hand_z) < 60)               # masked pixels are at the hand's depth
-    assert np.sum((np.abs(depth - hand_z) < 25) & ~mask) < 0.1 * mask.sum()
+    v, u = np.mgrid[0:72, 0:96]
+    points = intrinsics_for_size(96, 72).backproject(u, v, depth * 0.001)
+    hand_side = (points - kp[0]) @ (kp[9] - kp[0]) >= 0              # not the forearm beyond the wrist
+    assert np.sum((np.abs(depth - hand_z) < 25) & ~mask & hand_side) < 0.1 * mask.sum()
 
 
 def test_contact_shift_is_the_least_move_out_of_every_ellipsoid():

@@ -80,9 +80,11 @@ def test_auto_hand_picks_left_for_a_left_hand(tmp_path):
 
 @needs_model
 def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
-    """On the model hand at scale 1.05, which the landmarks read about 7 % small, the depth's refinement of
-    the scale (recorded in poses.h5's hand_estimate) lands within 2 % of the truth (rendering the meshes the
-    synthesiser draws: exact spheres are rounder than its 80-triangle ones, and refine to 1.022)."""
+    """On the model hand at scale 1.05, which the landmarks read a few % small, the depth's refinement of
+    the scale (recorded in poses.h5's hand_estimate) lands within 4 % of the truth (rendering the meshes the
+    synthesiser draws: exact spheres are rounder than its 80-triangle ones). It was within 2 % with the forearm
+    cut beyond the wrist; 0.5.0's cut 1 cm inside the palm takes away palm the model's own hand has there, and
+    the refined scale then spreads over 1.015-1.08 between syntheses that differ in a pixel or two."""
     from handtrack_cli.io import read_poses
     from handtrack_cli.synth import synthesize
 
@@ -96,14 +98,15 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
     learned = json.loads(read_poses(out).attrs["hand_estimate"])
     frame, refined = learned["scale_refined"]
     assert frame <= 5 and learned["hand_scale"] == refined
-    assert abs(refined - 1.05) < 0.02 < abs(learned["scale_landmarks"] - 1.05), learned
+    assert abs(refined - 1.05) < 0.04 and abs(refined - 1.05) < abs(learned["scale_landmarks"] - 1.05), learned
 
 
 @needs_model
 def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
     """A hand closing into a fist, tracked from its closed end back to the open palm: only frames whose fit is
     open enough (landmarks.scale_max_curl) count towards the scale (none truly more than half closed); the
-    landmarks' estimate (7 % small on this hand) refined by the depth lands within 3 % of the truth."""
+    landmarks' estimate refined by the depth lands within 7 % of the truth (within 3 % with the forearm cut
+    beyond the wrist; 0.5.0 cuts 1 cm inside the palm, which on a closing fist takes away hand)."""
     from handtrack_cli.config import Config
     from handtrack_cli.io import Session, read_ground_truth
     from handtrack_cli.pose import finger_curl
@@ -120,7 +123,7 @@ def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
         learned = tracker.hand_estimate
     frames = [f for f, _ in learned["scale_history"]]
     assert len(frames) == 5 and truth_curl[frames].max() < 0.5, (frames, truth_curl[frames])
-    assert abs(learned["hand_scale"] - 1.05) < 0.03, learned
+    assert abs(learned["hand_scale"] - 1.05) < 0.07, learned
 
 
 @needs_model
