@@ -233,6 +233,10 @@ class TrackingConfig:
     forearm_cut_m: float = _doc("where that cut lies from the previous pose's wrist, metres: beyond it (> 0) or inside "
                                 "the palm (< 0: a tracked wrist that slid down the arm is not held there by the stub "
                                 "the cut leaves; 0.5.0, before +0.005)", default=-0.01)
+    forearm_cut_depth_only_m: float = _doc("... on a session without colour, metres: with no landmarks to hold the fit to "
+                                           "the hand, a cut inside the palm costs more than it gains (robust suite, "
+                                           "depth only: 46 % of frames under 50 mm at -0.01, 55 % at +0.005)",
+                                           default=0.005)
 
 
 @dataclass(frozen=True)
@@ -428,6 +432,8 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
         (-0.05 <= cfg.tracking.forearm_cut_m <= 0.05, "tracking.forearm_cut_m", "must be within -0.05..0.05 m"),
+        (-0.05 <= cfg.tracking.forearm_cut_depth_only_m <= 0.05, "tracking.forearm_cut_depth_only_m",
+         "must be within -0.05..0.05 m"),
         (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",
          "lambda4 must be >= 0 and landmark_cap > 0"),
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),

@@ -287,3 +287,25 @@ def test_colour_only_commands_say_so_on_a_depth_only_session(tmp_path, capsys):
     assert main(["-q", "track", str(out), "-o", str(tmp_path / "p.h5"), "--config", str(tmp_path / "skin.toml")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("handtrack: error: ") and "\n" not in err and "needs colour" in err
+
+
+def test_a_session_without_colour_has_its_own_forearm_cut(wave, tmp_path):
+    """Without colour the tracker cuts the forearm at ``tracking.forearm_cut_depth_only_m``, with colour at
+    ``forearm_cut_m``: the S_O the swarm fitted on frame 1 is the candidate cut at the frame-0 wrist by that margin."""
+    from handtrack_cli.track import Tracker
+    from handtrack_cli.track.policies import cut_forearm
+
+    session = tmp_path / "depth_only"
+    _depth_only_copy(wave, session)
+    cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.forearm_cut_m": -0.03,
+                             "tracking.forearm_cut_depth_only_m": 0.02})
+    for path, margin in ((session, 0.02), (wave, -0.03)):
+        s = Session(path)
+        with Tracker(cfg, s.size, s.intrinsics) as tracker:
+            first = tracker.track(s.read(0))
+            prev_centre = tracker.hand_centre(first.keypoints.astype(np.float64))
+            tracker.track(s.read(1))
+            fitted = tracker.last_observation
+            seen = tracker.segmenter.observe(s.read(1), s.intrinsics, prev_centre)
+        expected = cut_forearm(seen, first.keypoints.astype(np.float64), s.intrinsics, margin)
+        assert np.array_equal(fitted.mask, expected.mask), path

@@ -348,7 +348,9 @@ class Tracker:
                 if self.hand_changed and self.previous is not None:
                     prev_kp = self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut:
-            obs = cut_forearm(obs, prev_kp, self.intrinsics, self.cfg.tracking.forearm_cut_m)
+            tc = self.cfg.tracking
+            obs = cut_forearm(obs, prev_kp, self.intrinsics,
+                              tc.forearm_cut_m if frame.rgb is not None else tc.forearm_cut_depth_only_m)
         self.last_observation = obs
         rng = np.random.default_rng([self.cfg.pso.seed, frame.index])
         t_opt = time.perf_counter()
