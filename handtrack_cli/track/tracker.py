@@ -308,6 +308,7 @@ class Tracker:
             return None if p is None or not np.isfinite(p).all() else p
         self.previous = valid(pose)
         self.before = valid(before) if self.previous is not None else None
+        self.last_observation = None
         self._recent_f.clear()
         if self.landmarks is not None:
             self.landmarks.reset()
@@ -650,7 +651,6 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) else None
             if isinstance(item, BadFrame):
                 tracker.resume_from(None)
-                tracker.last_observation = None
                 result = bad_frame_result(i, load_s)
                 if on_bad_frame:
                     on_bad_frame(item)
