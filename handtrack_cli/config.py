@@ -237,6 +237,10 @@ class TrackingConfig:
                                            "the hand, a cut inside the palm costs more than it gains (robust suite, "
                                            "depth only: 46 % of frames under 50 mm at -0.01, 55 % at +0.005)",
                                            default=0.005)
+    forearm_cut_fist_m: float = _doc("where the cut lies for a closed fist (the previous pose's finger curl 1), metres; "
+                                     "the margin moves linearly from forearm_cut_m (curl 0) to this: a cut inside a "
+                                     "fist's palm leaves the model nothing to hold it and it slides up the hand",
+                                     default=0.005)
 
 
 @dataclass(frozen=True)
@@ -434,6 +438,7 @@ def _validate(cfg: Config) -> Config:
         (-0.05 <= cfg.tracking.forearm_cut_m <= 0.05, "tracking.forearm_cut_m", "must be within -0.05..0.05 m"),
         (-0.05 <= cfg.tracking.forearm_cut_depth_only_m <= 0.05, "tracking.forearm_cut_depth_only_m",
          "must be within -0.05..0.05 m"),
+        (-0.05 <= cfg.tracking.forearm_cut_fist_m <= 0.05, "tracking.forearm_cut_fist_m", "must be within -0.05..0.05 m"),
         (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",
          "lambda4 must be >= 0 and landmark_cap > 0"),
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),

@@ -10,13 +10,14 @@ from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import InitConfig, TrackingConfig
 from handtrack_cli.model import HandModel
 from handtrack_cli.observe import Observation
-from handtrack_cli.pose import ANGLES, POS, POSE_LOWER, POSE_UPPER, QUAT, named_pose
+from handtrack_cli.pose import ANGLES, POS, POSE_LOWER, POSE_UPPER, QUAT, finger_curl, named_pose
 from handtrack_cli.rotations import quaternion_to_matrix
 from handtrack_cli.track import disturbance_amplitudes
 from handtrack_cli.track.policies import (
     JOINT_DEPTH_BEHIND_SKIN_M,
     blob_poses,
     cut_forearm,
+    forearm_margin,
     predict_pose,
     seed_swarm,
     track_lost,
@@ -150,6 +151,14 @@ def test_forearm_cut_inside_the_palm_with_a_negative_margin():
     rows = np.nonzero(out.mask.any(axis=1))[0]
     assert rows.max() == int(np.floor(K.cy - 0.005 * K.fx / 0.5))
     assert np.all(out.depth_mm[rows.max() + 1:] == 0)
+
+
+def test_forearm_margin_moves_from_the_open_hand_to_the_fist_with_the_curl():
+    """The cut's margin is the open hand's at curl 0, the fist's at curl 1 and beyond, linear between."""
+    assert forearm_margin(0.0, -0.01, 0.005) == -0.01 and forearm_margin(-0.2, -0.01, 0.005) == -0.01
+    assert forearm_margin(1.0, -0.01, 0.005) == 0.005 and forearm_margin(1.3, -0.01, 0.005) == 0.005
+    assert np.isclose(forearm_margin(0.6, -0.01, 0.005), 0.4 * -0.01 + 0.6 * 0.005)
+    assert forearm_margin(float(finger_curl(named_pose("fist"))), -0.01, 0.005) > 0.004  # a fist: beyond the wrist
 
 
 def test_forearm_cut_does_nothing_when_the_hand_points_at_the_camera():

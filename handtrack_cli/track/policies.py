@@ -140,6 +140,16 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     return dataclasses.replace(obs, mask=mask, depth_mm=np.where(keep, obs.depth_mm, np.float32(0.0)))
 
 
+def forearm_margin(curl: float, open_m: float, fist_m: float) -> float:
+    """:func:`cut_forearm`'s margin, metres, for a previous pose whose fingers are ``curl`` closed
+    (:func:`~handtrack_cli.pose.finger_curl`, clipped to 0..1): ``open_m`` for an open hand, ``fist_m`` for
+    a fist, linear between. A fist has no fingers reaching away from the cut to hold the model, so a cut
+    inside its palm lets the model slide up the hand frame after frame (robust suite, fist-start-random:
+    the tracked wrist 44 mm up the palm by frame 27 with the cut 1 cm inside it)."""
+    c = min(max(float(curl), 0.0), 1.0)
+    return (1.0 - c) * open_m + c * fist_m
+
+
 def far_from_landmarks(keypoints_m: np.ndarray, intrinsics: Intrinsics, landmarks_uv: np.ndarray,
                        weights: np.ndarray, hand_size_px: float, threshold: float) -> bool:
     """Whether the model's keypoints (21, 3) m project far from confident landmarks (21, 2) pixels:

@@ -57,6 +57,7 @@ from .policies import (
     blob_poses,
     cut_forearm,
     far_from_landmarks,
+    forearm_margin,
     orientation_poses,
     predict_pose,
     score_jumped,
@@ -319,6 +320,13 @@ class Tracker:
         """(3,) the centre of a hand's keypoints (21, 3), metres."""
         return keypoints.mean(axis=0)
 
+    def _forearm_margin(self, frame: Frame) -> float:
+        """Where the forearm cut lies from the previous pose's wrist, metres (``cut_forearm``'s margin)."""
+        tc = self.cfg.tracking
+        if frame.rgb is None:
+            return tc.forearm_cut_depth_only_m
+        return forearm_margin(float(finger_curl(self.previous)), tc.forearm_cut_m, tc.forearm_cut_fist_m)
+
     # -- one frame --
     def track(self, frame: Frame, load_s: float = 0.0) -> FrameResult:
         """Estimate the pose of ``frame``; never raises for a frame without a hand."""
@@ -349,9 +357,7 @@ class Tracker:
                 if self.hand_changed and self.previous is not None:
                     prev_kp = self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut:
-            tc = self.cfg.tracking
-            obs = cut_forearm(obs, prev_kp, self.intrinsics,
-                              tc.forearm_cut_m if frame.rgb is not None else tc.forearm_cut_depth_only_m)
+            obs = cut_forearm(obs, prev_kp, self.intrinsics, self._forearm_margin(frame))
         self.last_observation = obs
         rng = np.random.default_rng([self.cfg.pso.seed, frame.index])
         t_opt = time.perf_counter()
