@@ -43,7 +43,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from .skin_model import SkinModel, rgb_to_uv, uv_index
+from .skin_model import SkinModel, index_of_uv, rgb_to_uv
 
 
 def trimmed_gaussian(uv: np.ndarray, trim_radius: float, iterations: int = 3
@@ -83,11 +83,11 @@ class AdaptiveSkin:
         self._m1: np.ndarray | None = None  # session estimate: E[c] (2,)
         self._m2: np.ndarray | None = None  # E[c c^T] (2, 2)
         self.model = prior
-        self._lut: np.ndarray | None = None  # (256, 256) the blended classes of every (U, V)
+        self._adapted_once = False  # whether classify blends the adapted model in
 
     def reset(self) -> None:
         """Forget the session's estimate (back to the prior)."""
-        self.updates, self._m1, self._m2, self.model, self._lut = 0, None, None, self.prior, None
+        self.updates, self._m1, self._m2, self.model, self._adapted_once = 0, None, None, self.prior, False
 
     def update(self, rgb: np.ndarray, hand_mask: np.ndarray) -> bool:
         """Adapt to the colours of ``rgb`` under ``hand_mask``; returns whether the model changed."""
@@ -116,7 +116,7 @@ class AdaptiveSkin:
             self._m2 = (1 - rate) * self._m2 + rate * m2
         self.updates += 1
         self.model = self._adapted()
-        self._lut = np.maximum(self.prior.lut(), self.model.lut())
+        self._adapted_once = True
         return True
 
     def _adapted(self) -> SkinModel:
@@ -130,6 +130,7 @@ class AdaptiveSkin:
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """(H, W) uint8 classes of ``rgb`` (H, W, 3) uint8: the stronger of the prior's and the adapted
         model's class per pixel (the prior's alone before any update)."""
-        if self._lut is None:
+        if not self._adapted_once:
             return self.prior.classify(rgb)
-        return self._lut.ravel().take(uv_index(rgb))
+        u, v = rgb_to_uv(rgb)
+        return np.maximum(self.prior.classify_index(index_of_uv(u, v)), self.model.classify_uv(u, v))

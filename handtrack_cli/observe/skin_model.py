@@ -91,7 +91,11 @@ def rgb_to_uv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def uv_index(rgb: np.ndarray) -> np.ndarray:
     """Flat UV-plane index ``256 u + v`` (uint16, shaped like ``rgb[..., 0]``) of each RGB pixel."""
-    u, v = rgb_to_uv(rgb)
+    return index_of_uv(*rgb_to_uv(rgb))
+
+
+def index_of_uv(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Flat UV-plane index ``256 u + v`` (uint16) of uint8 planes ``u``, ``v``."""
     idx = u.astype(np.uint16) << 8
     idx |= v
     return idx
@@ -178,13 +182,23 @@ class SkinModel:
         return circle @ np.linalg.inv(self.whitening).T + self.mean
 
     # -- classification ---------------------------------------------------------------------
+    def classify_uv(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Classes (uint8, shaped like ``u``) of colours ``u``, ``v`` (same shape, any numeric type):
+        the LUT's entries for those colours, computed elementwise (no table: for a model that changes
+        every frame, a hand's pixels cost less than the 65 536 colours)."""
+        w, m = self.whitening, self.mean
+        du, dv = np.asarray(u, dtype=np.float64) - m[0], np.asarray(v, dtype=np.float64) - m[1]
+        z0, z1 = du * w[0, 0] + dv * w[0, 1], du * w[1, 0] + dv * w[1, 1]
+        r2 = z0 * z0 + z1 * z1
+        out = np.full(r2.shape, SKIN_NON, dtype=np.uint8)
+        out[r2 <= self.weak_radius ** 2] = SKIN_WEAK
+        out[r2 <= self.strong_radius ** 2] = SKIN_STRONG
+        return out
+
     @cached_property
     def _lut(self) -> np.ndarray:
         u, v = np.meshgrid(np.arange(256.0), np.arange(256.0), indexing="ij")
-        r2 = self.radius(np.stack([u, v], axis=-1)) ** 2
-        lut = np.full((256, 256), SKIN_NON, dtype=np.uint8)
-        lut[r2 <= self.weak_radius ** 2] = SKIN_WEAK
-        lut[r2 <= self.strong_radius ** 2] = SKIN_STRONG
+        lut = self.classify_uv(u, v)
         lut.setflags(write=False)
         return lut
 
