@@ -69,7 +69,7 @@ class Observation:
     in millimetres, 0 = no observation or filtered out; ``hand_found``;
     ``centroid_m`` (3,) camera-frame centre of D_O's points in metres
     (per-coordinate median) or None; ``centroid_uv`` (2,) pixel centroid of S_O
-    or None; ``bbox`` (x0, y0, x1, y1) pixel box of S_O (x1, y1 exclusive) or
+    or None; ``bbox`` (x0, y0, x1, y1) pixel box of S_O (x1, y1 exclusive; D_O lies in it too) or
     None; ``timing`` seconds per stage (``preprocess``, ``skin``, ``isolate``);
     ``blobs`` the number of skin blobs that passed hysteresis and tau_B (or
     of depth blobs examined); ``reason`` why no hand was found ("" when one

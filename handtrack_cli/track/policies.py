@@ -123,6 +123,7 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     negative ``margin_m`` puts the cut that far inside the palm (so a wrist
     that slid down the arm is not kept there by the stub the cut leaves).
     Nothing is cut when the axis points at the camera (shorter than 10 pixels).
+    The work is done in ``obs.bbox``, where S_O and D_O lie (the whole image without one).
     """
     uv = intrinsics.project(keypoints[[0, 9]])
     axis = uv[1] - uv[0]
@@ -132,12 +133,17 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     axis /= length
     margin_px = margin_m * intrinsics.fx / keypoints[0, 2]
     h, w = obs.mask.shape
-    along = ((np.arange(w)[None, :] - uv[0, 0]) * axis[0] + (np.arange(h)[:, None] - uv[0, 1]) * axis[1])
+    x0, y0, x1, y1 = obs.bbox if obs.bbox is not None else (0, 0, w, h)
+    box = (slice(y0, y1), slice(x0, x1))
+    along = ((np.arange(x0, x1)[None, :] - uv[0, 0]) * axis[0] + (np.arange(y0, y1)[:, None] - uv[0, 1]) * axis[1])
     keep = along >= -margin_px
-    mask = obs.mask & keep
-    if not mask.any():
+    kept = obs.mask[box] & keep
+    if not kept.any():
         return obs
-    return dataclasses.replace(obs, mask=mask, depth_mm=np.where(keep, obs.depth_mm, np.float32(0.0)))
+    mask, depth_mm = np.zeros_like(obs.mask), np.zeros_like(obs.depth_mm)
+    mask[box] = kept
+    depth_mm[box] = np.where(keep, obs.depth_mm[box], np.float32(0.0))
+    return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm)
 
 
 def forearm_margin(curl: float, open_m: float, fist_m: float) -> float:
