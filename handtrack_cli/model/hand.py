@@ -65,6 +65,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -151,13 +152,22 @@ def _cone_along_minus_y(y0: float, length: float, rx: float, rz: float) -> np.nd
 
 
 # --- the model -----------------------------------------------------------------------------------
-@dataclass
+@dataclass(eq=False)
 class Kinematics:
-    """Result of :meth:`HandModel.forward` for P poses (OpenCV camera frame, metres)."""
+    """Result of :meth:`HandModel.forward` for P poses (OpenCV camera frame, metres).
 
-    primitive_transforms: np.ndarray  # (P, 37, 4, 4) float64: primitive-local -> camera
+    ``primitive_transforms`` (P, 37, 4, 4) float64 (primitive-local -> camera) is computed when first
+    read: the inverse kinematics needs only the keypoints, and the 37 primitives are a quarter of a
+    forward pass's cost.
+    """
+
     keypoints: np.ndarray  # (P, 21, 3) float64, formats.md order
     joint_transforms: np.ndarray  # (P, 16, 4, 4) float64: joint frames (JOINT_NAMES) -> camera
+    primitive_shapes: np.ndarray  # (37, 4, 4) float64: unit primitive -> its joint's frame
+
+    @cached_property
+    def primitive_transforms(self) -> np.ndarray:
+        return self.joint_transforms[:, _PRIMITIVE_JOINT] @ self.primitive_shapes
 
 
 class HandModel:
@@ -322,11 +332,10 @@ class HandModel:
         joints[:, _LEVELS[0]] = g1
         joints[:, _LEVELS[1]] = g2
         joints[:, _LEVELS[2]] = g3
-        prims = joints[:, _PRIMITIVE_JOINT] @ self._shape
         keypoints = np.empty((n, 21, 3))
         keypoints[:, _JOINT_KEYPOINTS] = joints[:, :, :3, 3]
         keypoints[:, _TIP_KEYPOINTS] = np.einsum("pfij,fj->pfi", g3[:, :, :3, :3], self._tips) + g3[:, :, :3, 3]
-        return Kinematics(prims, keypoints, joints)
+        return Kinematics(keypoints, joints, self._shape)
 
     def keypoints(self, poses: np.ndarray) -> np.ndarray:
         """Only the keypoints: (P, 21, 3) metres, camera frame."""
