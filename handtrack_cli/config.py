@@ -294,7 +294,7 @@ class LandmarksConfig:
                            "kinematics from the previous pose) replaces the swarm's last particle, when the "
                            "depth prefers it to the previous pose", default=True)
     track_fit_iterations: int = _doc("Levenberg-Marquardt steps of that fit and of its robust refit (it starts "
-                                     "near its answer)", default=10)
+                                     "near its answer; robust suite over PSO seeds 0-2: 9.37 mm at 5, 9.57 at 10)", default=5)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
                                    "a short search each, the best kept (off: the open palm facing the camera, both "
                                    "axis directions)", default=True)
