@@ -63,6 +63,24 @@ def _pairs(shape: tuple[int, int], dy: int, dx: int) -> tuple[tuple[slice, slice
     return p, q
 
 
+def percentile(values: np.ndarray, q: float) -> float:
+    """The ``q``-th percentile (0-100, linear interpolation: ``np.percentile``'s default) of ``values`` (n,),
+    n >= 1, as a float64 (one partition; ``np.percentile`` costs ten times as much on a blob's depths)."""
+    a = np.asarray(values).ravel()
+    v = q / 100.0 * (a.size - 1)
+    lo = int(np.floor(v))
+    hi = min(lo + 1, a.size - 1)
+    part = np.partition(a, (lo, hi) if hi > lo else lo)
+    below, above, g = float(part[lo]), float(part[hi]), v - lo
+    return below + (above - below) * g if g < 0.5 else above - (above - below) * (1.0 - g)
+
+
+def column_medians(points: np.ndarray) -> np.ndarray:
+    """Per-column medians (k,) of ``points`` (n, k), as ``np.median(points, axis=0)`` gives them, a column at
+    a time (a reduction down a strided column is slow)."""
+    return np.array([np.median(points[:, j]) for j in range(points.shape[1])])
+
+
 def depth_components(depth_mm: np.ndarray, valid: np.ndarray, jump_mm: float) -> tuple[int, np.ndarray]:
     """Depth-aware 8-connected components of ``valid`` pixels of ``depth_mm``.
 
@@ -136,9 +154,12 @@ def wrist_cut(xy_m: np.ndarray, z_m: np.ndarray, *, bin_m: float, max_hand_lengt
     keep = np.ones(n, dtype=bool)
     if n < 10:
         return keep, None
-    mean = xy_m.mean(axis=0)
-    centred = xy_m - mean
-    evals, evecs = np.linalg.eigh(np.cov(centred.T))
+    x, y = np.ascontiguousarray(xy_m[:, 0]), np.ascontiguousarray(xy_m[:, 1])  # columns: fast reductions
+    mean = np.array([x.mean(), y.mean()])
+    x, y = x - mean[0], y - mean[1]
+    centred = np.column_stack([x, y])
+    sxy = float(x @ y)
+    evals, evecs = np.linalg.eigh(np.array([[x @ x, sxy], [sxy, y @ y]]) / (n - 1))
     axis = evecs[:, -1]
     t = centred @ axis
     t0, t1 = float(t.min()), float(t.max())
@@ -235,7 +256,7 @@ def _hand_sized(ys, xs, z, pts, intrinsics, cfg) -> tuple[bool, float, float]:
     and diagonal (metres) within the bounds, and no disc inside them wider than a palm (a face, a torso
     is). Returns ``(ok, area m^2, diagonal m)``."""
     a = float(_pixel_area_m2(z, intrinsics).sum())
-    span = pts[:, :2].max(axis=0) - pts[:, :2].min(axis=0) if len(pts) else np.zeros(2)
+    span = np.array([np.ptp(pts[:, 0]), np.ptp(pts[:, 1])]) if len(pts) else np.zeros(2)
     length = float(np.hypot(*span))
     ok = bool(len(z) >= 20 and cfg.min_area_m2 <= a <= cfg.max_area_m2 and length <= cfg.max_extent_m)
     if ok and cfg.max_palm_radius_m > 0:
@@ -249,7 +270,7 @@ def _assess(ys, xs, z, label, intrinsics, cfg, shape, offset) -> dict:
     """One piece of a depth blob (pixels ``ys``, ``xs`` of the crop at ``offset`` (y0, x0) of an image of
     ``shape``, at depths ``z`` metres): cut at the wrist, measured."""
     h, w = shape
-    near = float(np.percentile(z, 2.0))
+    near = percentile(z, 2.0)
     pts = intrinsics.backproject(xs, ys, z)
     ya, xa = ys + offset[0], xs + offset[1]
     border = (xa <= 1) | (ya <= 1) | (xa >= w - 2) | (ya >= h - 2)
@@ -257,7 +278,7 @@ def _assess(ys, xs, z, label, intrinsics, cfg, shape, offset) -> dict:
                           min_hand_length_m=cfg.min_hand_length_m, wrist_ratio=cfg.wrist_ratio, at_border=border)
     ys, xs, z, pts = ys[keep], xs[keep], z[keep], pts[keep]
     ok, a, length = _hand_sized(ys, xs, z, pts, intrinsics, cfg)
-    centre = np.median(pts, axis=0) if len(pts) else None
+    centre = column_medians(pts) if len(pts) else None
     edge = bool(border[keep].any())
     return dict(label=label, ys=ys, xs=xs, z=z, centre=centre, area=a, length=length, ok=ok, near=near, cut=cut,
                 edge=edge)
@@ -323,8 +344,8 @@ def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, in
     ``regrow_split_m`` of it.
     """
     z = chosen["z"]
-    lo = 1000.0 * (float(np.percentile(z, 1.0)) - cfg.regrow_margin_m)
-    hi = 1000.0 * (float(np.percentile(z, 99.0)) + cfg.regrow_margin_m)
+    lo = 1000.0 * (percentile(z, 1.0) - cfg.regrow_margin_m)
+    hi = 1000.0 * (percentile(z, 99.0) + cfg.regrow_margin_m)
     centre = chosen["centre"]
     h, w = mask.shape
     zc = float(centre[2])
@@ -336,13 +357,14 @@ def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, in
         return mask
     box = (slice(y0, y1), slice(x0, x1))
     db = d[box]
-    vv, uu = np.mgrid[y0:y1, x0:x1]
     zz = db * 0.001
-    xy = np.stack([(uu - intrinsics.cx) * zz / intrinsics.fx, (vv - intrinsics.cy) * zz / intrinsics.fy], axis=-1)
-    near = valid[box] & (db >= lo) & (db <= hi) & (np.hypot(*(xy - centre[:2]).transpose(2, 0, 1)) <= cfg.regrow_radius_m)
+    # in-plane camera coordinates of the box's pixels, metres (separable: a column and a row factor)
+    px = (np.arange(x0, x1) - intrinsics.cx)[None, :] / intrinsics.fx * zz
+    py = (np.arange(y0, y1) - intrinsics.cy)[:, None] / intrinsics.fy * zz
+    near = valid[box] & (db >= lo) & (db <= hi) & (np.hypot(px - centre[0], py - centre[1]) <= cfg.regrow_radius_m)
     cut = chosen["cut"]
     if cut is not None and cut.cut:
-        near &= ((xy - cut.point_m) @ cut.direction) >= 0
+        near &= ((px - cut.point_m[0]) * cut.direction[0] + (py - cut.point_m[1]) * cut.direction[1]) >= 0
     seed = mask[box]
     if "others" in chosen:
         # the parts a split took away (a face at the hand's depth) stay away, but for their pixels next to
@@ -419,7 +441,7 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
     for k in big:  # a handful of blobs, not pixels
         ys, xs = np.nonzero(labels == k)
         z = z_all[ys, xs]
-        near = float(np.percentile(z, 2.0))
+        near = percentile(z, 2.0)
         sel = z <= near + cfg.depth_extent_m
         # The part near the blob's front may fall apart (a hand touching the chest): each piece on its own.
         y0, x0 = ys.min(), xs.min()
@@ -471,7 +493,7 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
     sized, area, _ = _hand_sized(vs, us, z_grown, pts, intrinsics, cfg)
     if sized:  # (a regrowth no longer hand-sized ran into something else, a face: then the piece stays alone)
         mask = grown
-        chosen.update(z=z_grown, area=area, centre=np.median(pts, axis=0))
+        chosen.update(z=z_grown, area=area, centre=column_medians(pts))
     if cfg.fill_holes_px > 0:
         # pixels with no depth (edge dropouts, shadows) inside the silhouette are the hand's too
         k = 2 * cfg.fill_holes_px + 1
@@ -481,7 +503,7 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
     else:
         filled = mask
     z = chosen["z"]
-    near = max(range_m[0], float(np.percentile(z, 1.0)) - cfg.range_margin_m)
-    far = min(range_m[1], float(np.percentile(z, 99.0)) + cfg.range_margin_m)
+    near = max(range_m[0], percentile(z, 1.0) - cfg.range_margin_m)
+    far = min(range_m[1], percentile(z, 99.0) + cfg.range_margin_m)
     return HandCandidate(filled, True, chosen["centre"], (near, far), labels == chosen["label"], chosen["cut"],
                          chosen["area"], chosen["length"], len(big), details=details)

@@ -52,7 +52,7 @@ from ..config import AdaptConfig, CandidateConfig, SegmentConfig
 from ..io.session import Frame
 from ..timing import StageTimer
 from .components import hysteresis, skin_components
-from .hand_candidate import hand_candidate
+from .hand_candidate import column_medians, hand_candidate
 from .skin_adapt import AdaptiveSkin
 from .skin_model import SKIN_STRONG, SKIN_WEAK, SkinModel
 
@@ -148,7 +148,7 @@ def median_filtered(rgb: np.ndarray, ksize: int, box: tuple[slice, slice] | None
 
 def robust_centre(points: np.ndarray) -> np.ndarray | None:
     """Per-coordinate median (3,) of camera-frame points (n, 3), or None when n = 0."""
-    return None if len(points) == 0 else np.median(points, axis=0)
+    return None if len(points) == 0 else column_medians(points)
 
 
 class Segmenter:

@@ -43,6 +43,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
+from .hand_candidate import column_medians
 from .skin_model import SkinModel, index_of_uv, rgb_to_uv
 
 
@@ -53,8 +54,8 @@ def trimmed_gaussian(uv: np.ndarray, trim_radius: float, iterations: int = 3
     uv = np.asarray(uv, dtype=np.float64)
     if len(uv) < 3:
         return None
-    mean = np.median(uv, axis=0)
-    mad = np.median(np.abs(uv - mean), axis=0) * 1.4826
+    mean = column_medians(uv)
+    mad = column_medians(np.abs(uv - mean)) * 1.4826
     cov = np.diag(np.maximum(mad, 1.0) ** 2)
     inliers = np.ones(len(uv), dtype=bool)
     for _ in range(iterations):
@@ -64,7 +65,7 @@ def trimmed_gaussian(uv: np.ndarray, trim_radius: float, iterations: int = 3
         if inliers.sum() < 3:
             return None
         mean = uv[inliers].mean(axis=0)
-        cov = np.cov(uv[inliers].T) + 1e-6 * np.eye(2)
+        cov = np.cov(np.ascontiguousarray(uv[inliers].T)) + 1e-6 * np.eye(2)  # rows: fast reductions
     return mean, cov, float(inliers.mean())
 
 
