@@ -87,6 +87,23 @@ def test_depth_components_break_at_depth_jumps():
     assert (labels > 0).all()  # pixels at the jump went back to their own side
 
 
+def test_percentile_and_column_medians_are_numpys():
+    """The candidate's one-partition percentile is ``np.percentile`` (to the input's precision: numpy
+    interpolates float32 in float32) and its column medians ``np.median(axis=0)`` exactly, on float32 and
+    float64 values of any length."""
+    from handtrack_cli.observe.hand_candidate import column_medians, percentile
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 10, 101, 4000):
+        for dtype in (np.float32, np.float64):
+            z = (rng.random(n) * 0.5 + 0.4).astype(dtype)
+            for q in (0.0, 1.0, 2.0, 50.0, 99.0, 100.0):
+                rel = 1e-6 if dtype == np.float32 else 1e-12
+                assert percentile(z, q) == pytest.approx(float(np.percentile(z, q)), rel=rel, abs=0), (n, q)
+            pts = rng.random((n, 3)).astype(dtype)
+            np.testing.assert_array_equal(column_medians(pts), np.median(pts, axis=0))
+
+
 def test_face_touching_the_hand_is_not_in_the_hand_mask():
     """A skin face touching the thumb in the image, 0.35 m behind the hand: S_O holds the hand, not the face."""
     rgb, depth, truth = hand_scene()

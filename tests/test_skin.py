@@ -96,6 +96,26 @@ def test_classify_an_image_is_the_lut_of_its_uv():
         m.classify(rgb[..., 0])
 
 
+def test_classify_uv_is_the_lut_and_the_adapted_classes_blend_it_with_the_prior():
+    """``classify_uv`` gives the LUT's classes; adapted, the classes are the stronger of prior and adapted model."""
+    from handtrack_cli.config import AdaptConfig
+    from handtrack_cli.observe import AdaptiveSkin
+
+    m = SkinModel.load()
+    u, v = np.meshgrid(np.arange(256), np.arange(256), indexing="ij")
+    np.testing.assert_array_equal(m.classify_uv(u.astype(np.uint8), v.astype(np.uint8)), m.lut())
+    rng = np.random.default_rng(2)
+    rgb = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    rgb[10:30, 10:50] = (150, 110, 90)
+    adaptive = AdaptiveSkin(m, AdaptConfig())
+    hand = np.zeros((40, 60), bool)
+    hand[10:30, 10:50] = True
+    assert adaptive.update(rgb, hand)
+    yuv = cv2.cvtColor(rgb, cv2.COLOR_RGB2YUV)
+    both = np.maximum(m.lut(), adaptive.model.lut())[yuv[..., 1], yuv[..., 2]]
+    np.testing.assert_array_equal(adaptive.classify(rgb), both)
+
+
 def test_packaged_default_is_table_b1c_and_valid(tmp_path):
     m = SkinModel.load()
     np.testing.assert_array_equal(m.mean, [112.8, 157.0])
