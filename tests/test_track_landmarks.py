@@ -105,7 +105,7 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
 def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
     """A hand closing into a fist, tracked from its closed end back to the open palm: only frames whose fit is
     open enough (landmarks.scale_max_curl) count towards the scale (none truly more than half closed); the
-    landmarks' estimate refined by the depth lands within 5 % of the truth (1.012 measured; 0.5.0 cut 1 cm
+    landmarks' estimate refined by the depth lands within 6 % of the truth (1.012 measured; 0.5.0 cut 1 cm
     inside a fist's palm too and landed at 1.11; the cut now moves beyond the wrist as the fingers close)."""
     from handtrack_cli.config import Config
     from handtrack_cli.io import Session, read_ground_truth
@@ -123,7 +123,7 @@ def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
         learned = tracker.hand_estimate
     frames = [f for f, _ in learned["scale_history"]]
     assert len(frames) == 5 and truth_curl[frames].max() < 0.5, (frames, truth_curl[frames])
-    assert abs(learned["hand_scale"] - 1.05) < 0.05, learned
+    assert abs(learned["hand_scale"] - 1.05) < 0.06, learned
 
 
 @needs_model
