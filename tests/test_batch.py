@@ -310,17 +310,29 @@ def test_jobs_start_a_local_cluster_and_a_chunked_run_joins_correctly(work, refe
     assert "127.0.0.1" in m.executor and [c.state for c in m.sessions[0].chunks] == ["done"] * 3
 
 
+@pytest.fixture(scope="module")
+def longest(work) -> object:
+    """A 48-frame session (so an interrupt after its third row lands well before the end, also on a busy
+    machine) and its serial ``track --workers 1`` rows."""
+    assert main(["-q", "synth", str(work / "longest"), "--motion", "wave", "--frames", "48", "--seed", "4",
+                 "--size", "160x120"]) == 0
+    path = work / "ref_longest.h5"
+    assert main(["-q", "track", str(work / "longest"), "-o", str(path), "--config", str(work / "small.toml"),
+                 "--workers", "1"]) == 0
+    return read_poses(path)
+
+
 @pytest.mark.parametrize("jobs", ["1", "2"])
-def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work, reference, tmp_path, jobs):
+def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work, reference, longest, tmp_path, jobs):
     """SIGINT to the batch's process group mid-run (as a terminal's Ctrl-C): exit 130, batch.json says
     what is left, and the re-run resumes to ``track``'s rows."""
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "handtrack_cli.cli", "-q", "batch", str(work / "long"), str(work / "fist"), "-o",
+    cmd = [sys.executable, "-m", "handtrack_cli.cli", "-q", "batch", str(work / "longest"), str(work / "fist"), "-o",
            str(out), "--config", str(work / "small.toml"), "--jobs", jobs]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     deadline = time.monotonic() + BOUND_S
-    while time.monotonic() < deadline and proc.poll() is None and _rows(str(out / "long.h5.part")) < 3:
+    while time.monotonic() < deadline and proc.poll() is None and _rows(str(out / "longest.h5.part")) < 3:
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=BOUND_S)
@@ -328,13 +340,13 @@ def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work
     m = load_manifest(out)
     states = {s.name: s.state for s in m.sessions}
     if jobs == "1":  # in this process the interruption is at once; Dask tasks stop within a few rows
-        assert states["long"] == "pending"
-    for name in ("long", "fist"):  # the manifest says what the files are
+        assert states["longest"] == "pending"
+    for name in ("longest", "fist"):  # the manifest says what the files are
         assert states[name] in ("pending", "done")
         assert (out / f"{name}.h5").exists() == (states[name] == "done")
         assert not ((out / f"{name}.h5").exists() and (out / f"{name}.h5.part").exists())
     assert "pending" in states.values()
     assert subprocess.run(cmd, cwd=REPO, capture_output=True, timeout=BOUND_S).returncode == 0
-    assert same_rows(read_poses(out / "long.h5"), reference["long"])
+    assert same_rows(read_poses(out / "longest.h5"), longest)
     assert same_rows(read_poses(out / "fist.h5"), reference["fist"])
     assert not list(out.glob("*.part")) and not list(out.glob("*.lock"))
