@@ -435,10 +435,8 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.particles >= 2 and cfg.init.generations >= 1, "init.particles", "must be >= 2 (generations >= 1)"),
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
-        (-0.05 <= cfg.tracking.forearm_cut_m <= 0.05, "tracking.forearm_cut_m", "must be within -0.05..0.05 m"),
-        (-0.05 <= cfg.tracking.forearm_cut_depth_only_m <= 0.05, "tracking.forearm_cut_depth_only_m",
-         "must be within -0.05..0.05 m"),
-        (-0.05 <= cfg.tracking.forearm_cut_fist_m <= 0.05, "tracking.forearm_cut_fist_m", "must be within -0.05..0.05 m"),
+        *((-0.05 <= getattr(cfg.tracking, key) <= 0.05, f"tracking.{key}", "must be within -0.05..0.05 m")
+          for key in ("forearm_cut_m", "forearm_cut_depth_only_m", "forearm_cut_fist_m")),
         (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",
          "lambda4 must be >= 0 and landmark_cap > 0"),
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),

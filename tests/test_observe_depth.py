@@ -91,7 +91,7 @@ def test_percentile_and_column_medians_are_numpys():
     """The candidate's one-partition percentile is ``np.percentile`` (to the input's precision: numpy
     interpolates float32 in float32) and its column medians ``np.median(axis=0)`` exactly, on float32 and
     float64 values of any length."""
-    from handtrack_cli.observe.hand_candidate import column_medians, percentile
+    from handtrack_cli.observe._reductions import column_medians, percentile
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 10, 101, 4000):

@@ -34,7 +34,7 @@ def test_landmarks_off_gives_the_rows_of_the_tracker_before_landmarks(tmp_path):
     out = tmp_path / "off.h5"
     # the observation and rendering as they were then too: skin blobs, no adaptation (issue 15 made depth-first
     # the default), meshes (0.4.0 made ray-casting the default), the forearm cut 5 mm beyond the wrist (0.5.0
-    # moved it 5 mm inside the palm)
+    # moved it 1 cm inside the palm for an open hand)
     before_15 = tmp_path / "skin_isolation.toml"
     before_15.write_text('[segment]\nisolation = "skin"\n\n[adapt]\nenabled = false\n\n[render]\nraycast = false\n'
                          '\n[tracking]\nforearm_cut_m = 0.005\n')

@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ._reductions import column_medians, percentile
+
 #: Holes of at most this many pixels inside a blob are sensor speckle (pixels without depth), pixels.
 SPECKLE_PX = 6
 
@@ -61,24 +63,6 @@ def _pairs(shape: tuple[int, int], dy: int, dx: int) -> tuple[tuple[slice, slice
     p = (slice(0, h - dy), slice(max(0, -dx), w - max(0, dx)))
     q = (slice(dy, h), slice(max(0, dx), w - max(0, -dx)))
     return p, q
-
-
-def percentile(values: np.ndarray, q: float) -> float:
-    """The ``q``-th percentile (0-100, linear interpolation: ``np.percentile``'s default) of ``values`` (n,),
-    n >= 1, as a float64 (one partition; ``np.percentile`` costs ten times as much on a blob's depths)."""
-    a = np.asarray(values).ravel()
-    v = q / 100.0 * (a.size - 1)
-    lo = int(np.floor(v))
-    hi = min(lo + 1, a.size - 1)
-    part = np.partition(a, (lo, hi) if hi > lo else lo)
-    below, above, g = float(part[lo]), float(part[hi]), v - lo
-    return below + (above - below) * g if g < 0.5 else above - (above - below) * (1.0 - g)
-
-
-def column_medians(points: np.ndarray) -> np.ndarray:
-    """Per-column medians (k,) of ``points`` (n, k), as ``np.median(points, axis=0)`` gives them, a column at
-    a time (a reduction down a strided column is slow)."""
-    return np.array([np.median(points[:, j]) for j in range(points.shape[1])])
 
 
 def depth_components(depth_mm: np.ndarray, valid: np.ndarray, jump_mm: float) -> tuple[int, np.ndarray]:

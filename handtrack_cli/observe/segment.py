@@ -51,8 +51,9 @@ from ..camera import KINECT_V1, Intrinsics
 from ..config import AdaptConfig, CandidateConfig, SegmentConfig
 from ..io.session import Frame
 from ..timing import StageTimer
+from ._reductions import column_medians
 from .components import hysteresis, skin_components
-from .hand_candidate import column_medians, hand_candidate
+from .hand_candidate import hand_candidate
 from .skin_adapt import AdaptiveSkin
 from .skin_model import SKIN_STRONG, SKIN_WEAK, SkinModel
 

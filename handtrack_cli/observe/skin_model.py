@@ -172,8 +172,15 @@ class SkinModel:
 
     def radius(self, uv: np.ndarray) -> np.ndarray:
         """Mahalanobis radius ``r = |z|`` (eqs. 3.6, 3.9) of colours ``uv`` (..., 2) -> (...) float64."""
-        z = (np.asarray(uv, dtype=np.float64) - self.mean) @ self.whitening.T
-        return np.sqrt(np.einsum("...i,...i->...", z, z))
+        uv = np.asarray(uv, dtype=np.float64)
+        return np.sqrt(self._radius2(uv[..., 0], uv[..., 1]))
+
+    def _radius2(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``r^2 = |W (c - mean)|^2`` of colours ``u``, ``v`` (same shape), elementwise, float64."""
+        w, m = self.whitening, self.mean
+        du, dv = np.asarray(u, dtype=np.float64) - m[0], np.asarray(v, dtype=np.float64) - m[1]
+        z0, z1 = du * w[0, 0] + dv * w[0, 1], du * w[1, 0] + dv * w[1, 1]
+        return z0 * z0 + z1 * z1
 
     def ellipse(self, radius: float, points: int = 200) -> np.ndarray:
         """(points, 2) (U, V) outline of the ellipse ``r = radius`` (the boundary of eq. 3.10)."""
@@ -186,10 +193,7 @@ class SkinModel:
         """Classes (uint8, shaped like ``u``) of colours ``u``, ``v`` (same shape, any numeric type):
         the LUT's entries for those colours, computed elementwise (no table: for a model that changes
         every frame, a hand's pixels cost less than the 65 536 colours)."""
-        w, m = self.whitening, self.mean
-        du, dv = np.asarray(u, dtype=np.float64) - m[0], np.asarray(v, dtype=np.float64) - m[1]
-        z0, z1 = du * w[0, 0] + dv * w[0, 1], du * w[1, 0] + dv * w[1, 1]
-        r2 = z0 * z0 + z1 * z1
+        r2 = self._radius2(u, v)
         out = np.full(r2.shape, SKIN_NON, dtype=np.uint8)
         out[r2 <= self.weak_radius ** 2] = SKIN_WEAK
         out[r2 <= self.strong_radius ** 2] = SKIN_STRONG
