@@ -223,7 +223,9 @@ class TrackingConfig:
     loss_score: float = _doc("a frame whose best score F is above this is lost and searched again from the blob "
                              "(a good fit scores about 0.1-0.3)", default=0.5)
     loss_distance_m: float = _doc("model-to-blob centroid distance beyond which tracking is lost, metres", default=0.08)
-    workers: int = _doc("render worker processes per frame (both cores: 2)", default=2)
+    workers: int = _doc("render processes per frame: 1 = this process alone (llvmpipe rasterises with threads of "
+                        "its own; bench track on 2 cores, alternated in one run: 12.3 frames/s with 1, 11.2 with 2), "
+                        "2 = a generation's hypotheses split with a second process", default=1)
     prefetch: bool = _doc("read (decode) the next frame's files in a second thread while this frame is tracked; "
                           "the same rows as false", default=True)
     predict_motion: bool = _doc("also seed half the swarm around a constant-velocity prediction from the last "

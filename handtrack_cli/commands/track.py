@@ -35,7 +35,7 @@ from ._common import build_config, config_option, echo, progress, search_options
               help="Skin model JSON (default: the packaged table B.1 c model).")
 @click.option("--seed", type=int, help="Random seed (pso.seed); runs with the same seed and --workers are reproducible bit for bit.")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), help="OpenGL backend (render.backend).")
-@click.option("--workers", type=int, help="Render processes (tracking.workers; 2 uses both cores).")
+@click.option("--workers", type=int, help="Render processes (tracking.workers; default 1: llvmpipe already uses both cores).")
 @click.option("--hand-scale", "hand_scale", metavar="auto|SCALE",
               help="Scale of the hand model to the user's hand: a number (hand.hand_scale), or auto (the default: "
                    "estimated from the landmarks over the first frames, recorded in poses.h5).")
