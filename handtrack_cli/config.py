@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError, read_user_file
+from .pose import NAMED_POSES
 
 
 def _doc(text: str, **kw):
@@ -303,12 +304,21 @@ class LandmarksConfig:
     blob_rolls: int = _doc("without landmarks, the blob's start poses are rolled about the hand's long axis by "
                            "this many evenly spaced angles (8: every 45 degrees, palm towards and away and both "
                            "edge-on views included; 6 missed the edge-on hand of side-view-dim-static)", default=8)
+    blob_articulations: str = _doc("without landmarks, the named poses (pose.NAMED_POSES, comma-separated) whose "
+                                   "joint angles the blob's start poses take, each in every orientation "
+                                   "('open-palm, fist' finds a hand that starts closed or pointing; on the robust "
+                                   "suite it cost 0.2 mm with colour and helped depth only by 3 mm over three "
+                                   "seeds, so the default stays)", default="open-palm")
     blob_generations: int = _doc("without landmarks, generations of the short search per start orientation "
                                  "(5, as in 0.3.0, left the edge-on hand's right orientation behind wrong ones on "
                                  "two seeds of three)", default=15)
     blob_finalists: int = _doc("without landmarks, the initialisation search (init.particles x init.generations) "
                                "runs from this many of the best short searches, the lowest F kept (1: from the "
                                "best only, as in 0.3.0)", default=3)
+
+    def articulations(self) -> tuple[str, ...]:
+        """The named poses of ``blob_articulations``, in order."""
+        return tuple(name.strip() for name in self.blob_articulations.split(",") if name.strip())
 
 
 @dataclass(frozen=True)
@@ -451,6 +461,8 @@ def _validate(cfg: Config) -> Config:
          and cfg.landmarks.blob_finalists >= 1 and cfg.landmarks.track_fit_iterations >= 1
          and cfg.landmarks.blob_rolls >= 1,
          "landmarks.ik_iterations", "iterations, variants, generations and rolls must be >= 1"),
+        (bool(cfg.landmarks.articulations()) and set(cfg.landmarks.articulations()) <= set(NAMED_POSES),
+         "landmarks.blob_articulations", f"must name poses of {', '.join(NAMED_POSES)}"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),
         (0 < cfg.landmarks.scale_max_curl <= 1, "landmarks.scale_max_curl", "must be in (0, 1]"),
         (0 <= cfg.landmarks.scale_refine_range < 1 and cfg.landmarks.scale_refine_steps >= 1

@@ -213,6 +213,27 @@ def test_without_landmarks_the_start_is_searched_from_many_orientations():
     assert np.linalg.norm(result.keypoints - truth, axis=1).mean() < 0.02
 
 
+@needs_model
+def test_without_landmarks_every_articulation_is_tried_in_every_orientation():
+    """landmarks.blob_articulations = "open-palm, fist" gives 32 starts: the 16 orientations of the open
+    palm, then the same 16 with the fist's joint angles, each centred on the blob."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session
+    from handtrack_cli.pose import named_pose
+    from handtrack_cli.track import Tracker
+
+    s = Session(EXAMPLE)
+    cfg = Config().override({"tracking.workers": 1, "landmarks.blob_articulations": "open-palm, fist"})
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        obs = tracker.segmenter.observe(s.read(0), s.intrinsics)
+        starts = tracker.orientation_poses(obs)
+        centres = [tracker.hand_centre(tracker.model.forward(p).keypoints[0]) for p in starts]
+    assert len(starts) == 32
+    assert all(np.allclose(p[7:], named_pose("open-palm")[7:]) for p in starts[:16])
+    assert all(np.allclose(p[7:], named_pose("fist")[7:]) for p in starts[16:])
+    assert np.linalg.norm(np.array(centres) - centres[0], axis=1).max() < 0.01
+
+
 def test_landmark_loss_policies():
     """far_from_landmarks fires only when the median projected distance exceeds the threshold;
     score_jumped needs three recent scores, the ratio and the margin; orientation_poses gives six

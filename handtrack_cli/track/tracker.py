@@ -48,7 +48,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, finger_curl, named_pose, project_to_pose_space
+from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
@@ -540,11 +540,17 @@ class Tracker:
 
     def orientation_poses(self, obs: Observation) -> list[np.ndarray]:
         """Start poses (23,) at the blob without landmarks (:func:`~handtrack_cli.track.policies.
-        orientation_poses`): both directions of its axis x ``landmarks.blob_rolls`` evenly spaced rolls about
-        the hand's long axis."""
-        starts = self.blob_poses(obs)
-        centre = self.hand_centre(self.model.forward(starts[0]).keypoints[0])
-        return orientation_poses(starts, centre, self.cfg.landmarks.blob_rolls)
+        orientation_poses`): for each of ``landmarks.blob_articulations``, both directions of its axis x
+        ``landmarks.blob_rolls`` evenly spaced rolls about the hand's long axis."""
+        out = []
+        for name in self.cfg.landmarks.articulations():
+            template = named_pose(name, (0.0, 0.0, 0.0))
+            template[QUAT] = (0.0, 0.0, 0.0, 1.0)
+            centre = self.hand_centre(self.model.forward(template).keypoints[0])
+            starts = blob_poses(obs.mask, obs.centroid_m, template, centre)
+            centre = self.hand_centre(self.model.forward(starts[0]).keypoints[0])
+            out += orientation_poses(starts, centre, self.cfg.landmarks.blob_rolls)
+        return out
 
     def _initialise_from_orientations(self, obs: Observation, rng: np.random.Generator) -> Swarm:
         """A short search (p particles, blob_generations) from each of :meth:`orientation_poses`, then
