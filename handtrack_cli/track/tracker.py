@@ -546,8 +546,8 @@ class Tracker:
         for name in self.cfg.landmarks.articulations():
             template = named_pose(name, (0.0, 0.0, 0.0))
             template[QUAT] = (0.0, 0.0, 0.0, 1.0)
-            centre = self.hand_centre(self.model.forward(template).keypoints[0])
-            starts = blob_poses(obs.mask, obs.centroid_m, template, centre)
+            template_centre = self.hand_centre(self.model.forward(template).keypoints[0])
+            starts = blob_poses(obs.mask, obs.centroid_m, template, template_centre)
             centre = self.hand_centre(self.model.forward(starts[0]).keypoints[0])
             out += orientation_poses(starts, centre, self.cfg.landmarks.blob_rolls)
         return out
