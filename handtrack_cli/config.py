@@ -304,11 +304,9 @@ class LandmarksConfig:
     blob_rolls: int = _doc("without landmarks, the blob's start poses are rolled about the hand's long axis by "
                            "this many evenly spaced angles (8: every 45 degrees, palm towards and away and both "
                            "edge-on views included; 6 missed the edge-on hand of side-view-dim-static)", default=8)
-    blob_articulations: str = _doc("without landmarks, the named poses (pose.NAMED_POSES, comma-separated) whose "
-                                   "joint angles the blob's start poses take, each in every orientation "
-                                   "('open-palm, fist' finds a hand that starts closed or pointing; on the robust "
-                                   "suite it cost 0.2 mm with colour and helped depth only by 3 mm over three "
-                                   "seeds, so the default stays)", default="open-palm")
+    blob_articulations: str = _doc("without landmarks, named poses (comma-separated) whose joint angles the blob's "
+                                   "starts take, each in every orientation ('open-palm, fist' also finds a closed "
+                                   "or pointing start; robust suite: 0.2 mm worse with colour)", default="open-palm")
     blob_generations: int = _doc("without landmarks, generations of the short search per start orientation "
                                  "(5, as in 0.3.0, left the edge-on hand's right orientation behind wrong ones on "
                                  "two seeds of three)", default=15)
