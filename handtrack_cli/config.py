@@ -307,6 +307,9 @@ class LandmarksConfig:
     blob_articulations: str = _doc("without landmarks, named poses (comma-separated) whose joint angles the blob's "
                                    "starts take, each in every orientation ('open-palm, fist' also finds a closed "
                                    "or pointing start; robust suite: 0.2 mm worse with colour)", default="open-palm")
+    blob_reach_end: bool = _doc("without landmarks, each start is moved along its axis until its fingers reach the "
+                                "blob's end, not centred on it (an edge-on hand whose blob runs down the arm; robust "
+                                "suite: 0.8 mm worse with colour, 4.6 mm better depth only)", default=False)
     blob_generations: int = _doc("without landmarks, generations of the short search per start orientation "
                                  "(5, as in 0.3.0, left the edge-on hand's right orientation behind wrong ones on "
                                  "two seeds of three)", default=15)

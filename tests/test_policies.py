@@ -19,6 +19,7 @@ from handtrack_cli.track.policies import (
     cut_forearm,
     forearm_margin,
     predict_pose,
+    reach_blob_end,
     seed_swarm,
     track_lost,
 )
@@ -125,6 +126,30 @@ def _observation(mask):
     return Observation(skin=np.zeros(mask.shape, np.uint8), mask=mask,
                        depth_mm=np.where(mask, 500.0, 0.0).astype(np.float32), hand_found=True,
                        centroid_m=np.array([0.0, 0.0, 0.5]), bbox=(0, 0, mask.shape[1], mask.shape[0]))
+
+
+def test_reaching_the_blob_end_moves_the_hand_along_its_axis_to_the_fingers_end(model):
+    """A blob along the hand's axis (wrist -> middle MCP in the image) that runs 60 px beyond its fingers moves
+    the hand about that far along the axis (the blob's end read as its 99th percentile), parallel to the image
+    and with the same orientation and angles; a blob that ends at the fingers leaves it where it is."""
+    k = Intrinsics(fx=500.0, fy=500.0, cx=319.5, cy=239.5)
+    pose = named_pose("open-palm", (0.0, 0.1, 0.6))
+    kp = model.forward(pose).keypoints[0]
+    uv = k.project(kp)
+    d = (uv[9] - uv[0]) / np.linalg.norm(uv[9] - uv[0])
+    reach = (uv - uv[0]) @ d  # px along the axis from the wrist
+
+    def capsule(beyond_px):  # pixels within 8 px of the axis from 40 px below the wrist to beyond the fingers
+        vs, us = np.mgrid[0:480, 0:640]
+        t = (us - uv[0, 0]) * d[0] + (vs - uv[0, 1]) * d[1]
+        off = np.abs((us - uv[0, 0]) * d[1] - (vs - uv[0, 1]) * d[0])
+        return (off <= 8) & (t >= -40) & (t <= reach.max() + beyond_px)
+
+    for beyond, low, high in ((60, 55, 61), (0, -5, 1)):
+        moved = reach_blob_end(pose, kp, capsule(beyond), k)
+        shift_px = (moved[POS] - pose[POS])[:2] * k.fx / kp[:, 2].mean()
+        assert low < shift_px @ d < high and abs(shift_px @ [d[1], -d[0]]) < 0.5
+        assert moved[6] == pose[6] and np.array_equal(moved[QUAT], pose[QUAT]) and np.array_equal(moved[7:], pose[7:])
 
 
 def test_forearm_cut_drops_skin_beyond_the_wrist_only():

@@ -6,7 +6,8 @@
 * :func:`blob_poses` -- (re-)initialisation poses placed at the observed blob, along its axis;
 * :func:`cut_forearm` -- the observation without the skin beyond the wrist;
 * :func:`far_from_landmarks`, :func:`score_jumped` -- loss detection with learned landmarks (issue 16);
-* :func:`orientation_poses` -- start poses at the blob in many orientations (no landmarks).
+* :func:`orientation_poses` -- start poses at the blob in many orientations (no landmarks);
+* :func:`reach_blob_end` -- a start pose moved along its axis until its fingers reach the blob's end.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import TrackingConfig
 from ..observe import Observation
-from ..pose import POS, QUAT, project_to_pose_space
+from ..pose import MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
 from ..rotations import quat_from_axis_angle, quat_multiply, quaternion_to_matrix
 from .pso import disturbed_copies
 
@@ -26,6 +27,8 @@ from .pso import disturbed_copies
 JOINT_DEPTH_BEHIND_SKIN_M = 0.01
 #: A blob is elongated (its principal axis means something) above this eigenvalue ratio.
 ELONGATED_RATIO = 1.5
+#: The blob's end along a direction: this percentile of its pixels' projections (robust to stray pixels).
+BLOB_END_PERCENTILE = 99.0
 
 
 def predict_pose(previous: np.ndarray, before: np.ndarray, model=None) -> np.ndarray:
@@ -195,4 +198,28 @@ def orientation_poses(poses: list[np.ndarray], centre_m: np.ndarray, rolls: int)
             pose[POS] = centre + r @ (base[POS] - centre)
             pose[QUAT] = quat_multiply(q, base[QUAT])
             out.append(pose)
+    return out
+
+
+def reach_blob_end(pose: np.ndarray, keypoints_m: np.ndarray, mask: np.ndarray, intrinsics: Intrinsics
+                   ) -> np.ndarray:
+    """``pose`` (23,) moved parallel to the image plane along its long axis (wrist -> middle MCP in the
+    image) until its farthest keypoint in that direction reaches the blob's end there.
+
+    ``keypoints_m`` (21, 3) are ``pose``'s, ``mask`` (H, W) bool the blob. The end is the
+    :data:`BLOB_END_PERCENTILE` percentile of the blob's pixels projected on the direction, so a blob
+    that runs on down the forearm (no neck at the wrist to cut at) does not pull the hand off its
+    fingers. The shift in pixels becomes metres at the keypoints' mean depth.
+    """
+    out = np.asarray(pose, dtype=np.float64).copy()
+    uv = intrinsics.project(keypoints_m)
+    d = uv[MIDDLE_MCP] - uv[WRIST]
+    norm = float(np.hypot(d[0], d[1]))
+    vs, us = np.nonzero(mask)
+    if norm < 1e-6 or len(us) == 0:
+        return out
+    d = d / norm
+    shift_px = float(np.percentile(us * d[0] + vs * d[1], BLOB_END_PERCENTILE)) - float(np.max(uv @ d))
+    z = float(np.mean(keypoints_m[:, 2]))
+    out[POS] += (shift_px * d[0] * z / intrinsics.fx, shift_px * d[1] * z / intrinsics.fy, 0.0)
     return out

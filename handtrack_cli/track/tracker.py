@@ -60,6 +60,7 @@ from .policies import (
     forearm_margin,
     orientation_poses,
     predict_pose,
+    reach_blob_end,
     score_jumped,
     seed_swarm,
     track_lost,
@@ -548,6 +549,9 @@ class Tracker:
             template[QUAT] = (0.0, 0.0, 0.0, 1.0)
             template_centre = self.hand_centre(self.model.forward(template).keypoints[0])
             starts = blob_poses(obs.mask, obs.centroid_m, template, template_centre)
+            if self.cfg.landmarks.blob_reach_end:
+                starts = [reach_blob_end(p, self.model.forward(p).keypoints[0], obs.mask, self.intrinsics)
+                          for p in starts]
             centre = self.hand_centre(self.model.forward(starts[0]).keypoints[0])
             out += orientation_poses(starts, centre, self.cfg.landmarks.blob_rolls)
         return out
