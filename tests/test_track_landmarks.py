@@ -234,6 +234,32 @@ def test_without_landmarks_every_articulation_is_tried_in_every_orientation():
     assert np.linalg.norm(np.array(centres) - centres[0], axis=1).max() < 0.01
 
 
+@needs_model
+def test_with_blob_reach_end_every_start_reaches_the_blob_end_along_its_axis():
+    """landmarks.blob_reach_end moves each of the 16 starts until its farthest keypoint along its wrist -> middle
+    MCP axis is within 2.5 px of the blob's end there (99th percentile); centred, the example's starts fall up
+    to 12 px short."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session
+    from handtrack_cli.track import Tracker
+
+    s = Session(EXAMPLE)
+
+    def gaps_px(reach):
+        cfg = Config().override({"tracking.workers": 1, "landmarks.blob_reach_end": reach})
+        with Tracker(cfg, s.size, s.intrinsics) as tracker:
+            obs = tracker.segmenter.observe(s.read(0), s.intrinsics)
+            vs, us = np.nonzero(obs.mask)
+            out = []
+            for pose in tracker.orientation_poses(obs):
+                uv = s.intrinsics.project(tracker.model.forward(pose).keypoints[0])
+                d = (uv[9] - uv[0]) / np.linalg.norm(uv[9] - uv[0])
+                out.append(np.percentile(us * d[0] + vs * d[1], 99) - (uv @ d).max())
+        return np.array(out)
+
+    assert np.abs(gaps_px(True)).max() < 2.5 and gaps_px(False).max() > 8
+
+
 def test_landmark_loss_policies():
     """far_from_landmarks fires only when the median projected distance exceeds the threshold;
     score_jumped needs three recent scores, the ratio and the margin; orientation_poses gives six
