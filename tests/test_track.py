@@ -246,6 +246,11 @@ def test_resume_with_another_configuration_is_a_user_error(session, full, tmp_pa
     assert copy.read_bytes() == before  # nothing already computed is lost
 
 
+def test_an_output_in_a_missing_directory_is_a_user_error(session, tmp_path, capsys):
+    assert main(["track", str(session), "-o", str(tmp_path / "missing" / "p.h5"), "--end", "1"]) == 2
+    one_line_error(capsys, "no such directory", str(tmp_path / "missing"))
+
+
 def test_resume_needs_an_output_file(session, capsys):
     # under pytest stdout is not a terminal: without -o the file would go to stdout
     assert main(["track", str(session), "--workers", "1", "--resume"]) == 2

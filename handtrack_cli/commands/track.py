@@ -86,6 +86,8 @@ def track_command(session, output, start, end, step, particles, generations, bud
     tmpdir = tempfile.mkdtemp(prefix="handtrack-") if to_stdout else None
     path = Path(tmpdir) / "poses.h5" if to_stdout else (output or Path("poses.h5"))
 
+    if not path.parent.is_dir():
+        raise HandtrackError("no such directory for poses.h5", path.parent)
     if path.exists() and not (resume or overwrite or to_stdout):
         raise HandtrackError("already exists; --resume continues it, --overwrite replaces it", path)
     last_pose = before_pose = None
