@@ -64,16 +64,17 @@ class PosesWriter:
     With ``swarm_particles`` P, each row also stores the last generation's
     hypotheses in ``swarm/hypotheses`` (N, P, 23) and ``swarm/scores`` (N, P).
     With ``resume=True`` an existing file is opened and extended; its rows are
-    available as :attr:`done` (set of frame indices).
+    available as :attr:`done` (set of frame indices); with ``keep_rows`` only
+    its first that many rows are kept (the rest are tracked again).
     """
 
     def __init__(self, path: str | Path, stages: Iterable[str], attrs: dict[str, str], resume: bool = False,
-                 swarm_particles: int | None = None):
+                 swarm_particles: int | None = None, keep_rows: int | None = None):
         self.path = Path(path)
         self.stages = tuple(stages)
         self.swarm_particles = swarm_particles
         if resume and self.path.exists():
-            self._open_existing(attrs)
+            self._open_existing(attrs, keep_rows)
         else:
             self._create(attrs)
 
@@ -103,7 +104,7 @@ class PosesWriter:
         self.done: set[int] = set()
         self.last_frame: int | None = None
 
-    def _open_existing(self, attrs: dict[str, str]) -> None:
+    def _open_existing(self, attrs: dict[str, str], keep_rows: int | None = None) -> None:
         read_poses(self.path)  # validates
         try:
             f = h5py.File(self.path, "a", locking=False)
@@ -124,7 +125,8 @@ class PosesWriter:
             raise FormatError("cannot resume with --save-swarm: the file has no swarm datasets", self.path)
         if "swarm/hypotheses" in f:
             self.swarm_particles = f["swarm/hypotheses"].shape[1]
-        rows = f["frame_index"].shape[0]
+        rows = f["frame_index"].shape[0] if keep_rows is None else min(keep_rows, f["frame_index"].shape[0])
+        f["frame_index"].resize(rows, axis=0)  # first: frame_index's length counts the complete rows
         f.visititems(lambda name, d: d.resize(rows, axis=0) if isinstance(d, h5py.Dataset) else None)
         self.file = f
         idx = f["frame_index"][()]
@@ -196,6 +198,13 @@ class Poses:
     @property
     def config(self) -> dict:
         return json.loads(self.attrs.get("config", "{}"))
+
+    def head(self, n: int) -> "Poses":
+        """The first ``n`` rows (the same attributes)."""
+        cut = lambda a: None if a is None else a[:n]  # noqa: E731
+        return Poses(self.frame_index[:n], self.poses[:n], self.keypoints[:n], self.score[:n], self.energy[:n],
+                     self.status[:n], {k: v[:n] for k, v in self.timing.items()}, self.attrs,
+                     cut(self.swarm_hypotheses), cut(self.swarm_scores))
 
 
 def count_rows(path: str | Path) -> int | None:
