@@ -244,6 +244,9 @@ class TrackingConfig:
                                      "the margin moves linearly from forearm_cut_m (curl 0) to this: a cut inside a "
                                      "fist's palm leaves the model nothing to hold it and it slides up the hand",
                                      default=0.005)
+    backward_frames: int = _doc("offline start-up: from each (re-)initialisation, this many frames are tracked "
+                                "again backwards from the next frame's pose, their forward pose a particle of "
+                                "each search; 0 = forward only (before 0.8.0)", default=15)
 
 
 @dataclass(frozen=True)
@@ -251,7 +254,8 @@ class LandmarksConfig:
     """Learned hand landmarks (MediaPipe's model on LiteRT; beyond the thesis): start, recovery, E_lm, hand side and size."""
 
     enabled: bool = _doc("run the landmark network; false = the thesis's tracker as before (bit for bit with "
-                         "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005)",
+                         "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005, "
+                         "tracking.backward_frames = 0)",
                          default=True)
     model_dir: str = _doc("directory of hand_landmark_full.tflite; empty = $HANDTRACK_MODEL_DIR, else "
                           "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")
@@ -448,6 +452,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.particles >= 2 and cfg.init.generations >= 1, "init.particles", "must be >= 2 (generations >= 1)"),
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
+        (cfg.tracking.backward_frames >= 0, "tracking.backward_frames", "must be >= 0"),
         *((-0.05 <= getattr(cfg.tracking, key) <= 0.05, f"tracking.{key}", "must be within -0.05..0.05 m")
           for key in ("forearm_cut_m", "forearm_cut_depth_only_m", "forearm_cut_fist_m")),
         (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",

@@ -292,15 +292,15 @@ def test_the_local_cluster_listens_on_127_0_0_1_only():
 
 def test_jobs_start_a_local_cluster_and_a_chunked_run_joins_correctly(work, reference, tmp_path):
     """--jobs 2 --chunk 5 --overlap 2 on a 12-frame session: rows are those of ``track`` over each
-    chunk's frames with its warm-up rows dropped; the first chunk's are the whole run's."""
+    chunk's frames with its warm-up rows dropped (the first chunk's: ``track --end 5``, whose backward pass
+    over the start ends where the chunk ends)."""
     out = tmp_path / "out"
     assert batch(work / "long", "-o", out, "--config", work / "small.toml", "--jobs", "2", "--chunk", "5",
                  "--overlap", "2") == 0
     joined = read_poses(out / "long.h5")
     assert joined.frame_index.tolist() == list(range(12))
     assert json.loads(joined.attrs["batch_chunks"])[1] == {"first": 5, "end": 10, "tracked_from": 3}
-    assert same_rows(joined, reference["long"], slice(0, 5), slice(0, 5))
-    for start, first, end in ((3, 5, 10), (8, 10, 12)):
+    for start, first, end in ((0, 0, 5), (3, 5, 10), (8, 10, 12)):
         ref = tmp_path / f"ref_{start}.h5"
         assert main(["-q", "track", str(work / "long"), "-o", str(ref), "--config", str(work / "small.toml"),
                      "--workers", "1", "--start", str(start), "--end", str(end)]) == 0

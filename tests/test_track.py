@@ -47,6 +47,22 @@ def full(session) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def short_window(session) -> Path:
+    """A configuration whose backward pass covers 2 frames (the default's 15 would hold back all 6 rows)."""
+    path = session.parent / "window2.toml"
+    path.write_text("[tracking]\nbackward_frames = 2\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def full_window2(session, short_window) -> Path:
+    """An uninterrupted run with :func:`short_window`: rows 0-1 tracked again backwards from frame 2."""
+    out = session.parent / "full_window2.h5"
+    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--config", str(short_window)]) == 0
+    return out
+
+
 def cli_subprocess(*args, **kw):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return [sys.executable, "-m", "handtrack_cli.cli", "-q", *map(str, args)], dict(cwd=REPO, env=env, **kw)
@@ -91,8 +107,8 @@ def test_a_synthetic_sequence_is_tracked_with_a_bounded_error(session, full):
     assert all(np.all(p.timing[s] >= 0) for s in STAGES) and np.all(p.timing["render"] > 0)
 
 
-def test_stdout_output_is_a_valid_hdf5_file(session, full, tmp_path):
-    cmd, kw = cli_subprocess("track", session, "--workers", "1", "--end", 2)
+def test_stdout_output_is_a_valid_hdf5_file(session, full_window2, short_window, tmp_path):
+    cmd, kw = cli_subprocess("track", session, "--workers", "1", "--end", 3, "--config", short_window)
     r = subprocess.run(cmd, capture_output=True, timeout=120, **kw)
     assert r.returncode == 0, r.stderr.decode()
     assert r.stdout[:8] == b"\x89HDF\r\n\x1a\n"
@@ -100,17 +116,19 @@ def test_stdout_output_is_a_valid_hdf5_file(session, full, tmp_path):
     out.write_bytes(r.stdout)
     check_format("poses", out)
     p = read_poses(out)
-    assert len(p) == 2
-    assert_same_rows(read_poses(full), p, slice(0, 2))  # the same seed gives the same rows
+    assert len(p) == 3
+    # the same seed gives the same rows (rows 0-1 were tracked again backwards from frame 2 in both)
+    assert_same_rows(read_poses(full_window2), p, slice(0, 3))
 
 
-def test_two_render_workers_give_the_rows_of_one(session, full, tmp_path):
+def test_two_render_workers_give_the_rows_of_one(session, full_window2, short_window, tmp_path):
     """--workers 2 splits each generation between two GL contexts whose tile atlases differ in
     layout (rounding of the rendered depth), so rows agree closely, not bit for bit."""
     out = tmp_path / "w2.h5"
-    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "2", "--end", "3"]) == 0
+    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "2", "--end", "3",
+                 "--config", str(short_window)]) == 0
     check_format("poses", out)
-    a, b = read_poses(full), read_poses(out)
+    a, b = read_poses(full_window2), read_poses(out)
     assert b.frame_index.tolist() == [0, 1, 2] and b.status.tolist() == a.status[:3].tolist()
     assert np.abs(b.keypoints - a.keypoints[:3]).max() < 0.005
     assert b.score == pytest.approx(a.score[:3], abs=0.01)
@@ -126,22 +144,24 @@ def test_reading_ahead_changes_no_row(session, full, tmp_path):
     assert_same_rows(read_poses(full), read_poses(out))
 
 
-def test_save_swarm_stores_the_last_generation_best_first(session, full, tmp_path):
+def test_save_swarm_stores_the_last_generation_best_first(session, full_window2, short_window, tmp_path):
     out = tmp_path / "swarm.h5"
-    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--end", "3", "--save-swarm"]) == 0
+    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--end", "3", "--save-swarm",
+                 "--config", str(short_window)]) == 0
     check_format("poses", out)
     p = read_poses(out)
     particles = Config().pso.particles
     assert p.swarm_hypotheses.shape == (3, particles, 23) and p.swarm_scores.shape == (3, particles)
     assert (np.diff(p.swarm_scores, axis=1) >= 0).all()  # frame 0's initialisation swarm cut to p, best first
-    assert_same_rows(read_poses(full), p, slice(0, 3))  # storing the swarm changes no row
+    assert_same_rows(read_poses(full_window2), p, slice(0, 3))  # storing the swarm changes no row
 
 
 # --- interrupt and resume -----------------------------------------------------------------------------
 
-def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, full, tmp_path):
+def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, full_window2, short_window, tmp_path):
+    full = full_window2
     out = tmp_path / "part.h5"
-    cmd, kw = cli_subprocess("track", session, "-o", out, "--workers", "1")
+    cmd, kw = cli_subprocess("track", session, "-o", out, "--workers", "1", "--config", short_window)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
     try:
         deadline = time.monotonic() + 120
@@ -166,29 +186,62 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
     assert 1 <= len(part) < FRAMES, "the run ended before the interrupt; nothing was resumed"
     assert_same_rows(read_poses(full), part, slice(0, len(part)))
 
-    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--resume"]) == 0
+    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--resume",
+                 "--config", str(short_window)]) == 0
     check_format("poses", out)
     resumed = read_poses(out)
     assert_same_rows(read_poses(full), resumed)
     assert resumed.attrs["config"] == part.attrs["config"]
 
 
-@pytest.mark.parametrize("k", [1, 3, 5])
-def test_resume_of_a_file_cut_to_its_first_rows(session, full, tmp_path, k):
-    """The first k rows of a full run, written by PosesWriter into a new file, then --resume (k = 5: after
-    the hand's scale was learned from the landmarks and refined by the depth, both replayed)."""
-    done = read_poses(full)
-    cut = tmp_path / f"first{k}.h5"
+def _first_rows(done, k: int, path: Path) -> Path:
+    """The first k rows of ``done`` written by PosesWriter into a new file ``path``."""
     attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
-    with PosesWriter(cut, STAGES, attrs) as w:
+    with PosesWriter(path, STAGES, attrs) as w:
         for i in range(k):
             w.append(PoseRow(int(done.frame_index[i]), done.poses[i], done.keypoints[i], float(done.score[i]),
                              done.energy[i], int(done.status[i]), {s: float(done.timing[s][i]) for s in STAGES}))
+    return path
+
+
+@pytest.mark.parametrize("k", [1, 3, 5])
+def test_resume_of_a_file_cut_to_its_first_rows(session, full, tmp_path, k):
+    """The first k rows of a full run, then --resume: all 6 rows lie in the start-up's backward window, so
+    they are tracked again (k = 5: after the hand's scale was learned from the landmarks and refined by the
+    depth, both replayed)."""
+    done = read_poses(full)
+    cut = _first_rows(done, k, tmp_path / f"first{k}.h5")
     assert main(["-q", "track", str(session), "-o", str(cut), "--workers", "1", "--resume"]) == 0
     check_format("poses", cut)
+    assert_same_rows(done, read_poses(cut))
+
+
+@pytest.fixture(scope="module")
+def long_window2(session, short_window) -> tuple[Path, Path]:
+    """A 16-frame session and its uninterrupted run with :func:`short_window`."""
+    path = session.parent / "wave16"
+    assert main(["-q", "synth", str(path), "--motion", "wave", "--frames", "16", "--seed", "1",
+                 "--size", "320x240"]) == 0
+    out = session.parent / "wave16.h5"
+    assert main(["-q", "track", str(path), "-o", str(out), "--workers", "1", "--config", str(short_window)]) == 0
+    return path, out
+
+
+@pytest.mark.parametrize("k, kept", [(3, 0), (11, 0), (12, 12), (14, 14)])
+def test_resume_keeps_the_rows_whose_history_no_backward_pass_changed(long_window2, short_window, tmp_path, k, kept):
+    """With a 2-frame backward window, rows 0-1 are changed by the backward pass: a file cut while they are
+    among its last 10 rows (the forward pass's history) is tracked again from its start; one cut later
+    keeps its rows untouched; both give the uninterrupted rows."""
+    session, full = long_window2
+    done = read_poses(full)
+    assert (done.timing["backward"][:2] > 0).all() and not done.timing["backward"][2:].any()
+    cut = _first_rows(done, k, tmp_path / f"first{k}.h5")
+    assert main(["-q", "track", str(session), "-o", str(cut), "--workers", "1", "--resume",
+                 "--config", str(short_window)]) == 0
     resumed = read_poses(cut)
     assert_same_rows(done, resumed)
-    assert np.array_equal(resumed.timing["total"][:k], done.timing["total"][:k])  # old rows untouched
+    assert np.array_equal(resumed.timing["total"][:kept], done.timing["total"][:kept])  # kept rows untouched
+    assert kept == k or not np.array_equal(resumed.timing["total"][:k], done.timing["total"][:k])
 
 
 def test_resume_of_a_complete_file_adds_nothing(session, full, tmp_path):
@@ -322,7 +375,9 @@ def test_a_ctrl_c_in_the_middle_of_a_row_leaves_whole_rows(session, full, tmp_pa
                 row.energy = _InterruptingEnergy(row.energy)
             super().append(row)
 
-    done = read_poses(full)  # written with this configuration
+    first3 = tmp_path / "first3.h5"  # an uninterrupted run over the same frames
+    assert main(["-q", "track", str(session), "-o", str(first3), "--workers", "1", "--end", "3"]) == 0
+    done = read_poses(first3)
     writer = Writer(out, STAGES, {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "session")})
     with pytest.raises(KeyboardInterrupt):
         track_session(s, cfg, range(3), writer=writer, tracker=Tracker(cfg, s.size, s.intrinsics))
@@ -331,7 +386,7 @@ def test_a_ctrl_c_in_the_middle_of_a_row_leaves_whole_rows(session, full, tmp_pa
     assert p.frame_index.tolist() == [0, 1]  # the interrupted row was finished, then the run stopped
     check_format("poses", out)
     assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--resume", "--end", "3"]) == 0
-    assert_same_rows(done, read_poses(out), slice(0, 3))
+    assert_same_rows(done, read_poses(out))
 
 
 def test_a_left_hand_is_tracked_with_left(tmp_path):

@@ -36,7 +36,7 @@ from ..config import Config, from_dict
 from ..errors import FormatError, HandtrackError
 from ..io import STATUS_NAMES, Poses, PosesWriter, Session, count_rows, read_poses
 from ..observe import SkinModel
-from ..track import STAGES, Tracker, resume_extras, resume_point, track_session
+from ..track import STAGES, Tracker, resumable_rows, resume_extras, resume_point, track_session
 from .planning import Task
 
 EGL_DEVICE_VARIABLE = "EGL_DEVICE_ID"
@@ -146,13 +146,15 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                              task.session)
     frames = list(range(task.tracked_from, task.end))
     skin_model = SkinModel.from_config(cfg.skin)
-    resume, state, already, learned = False, (None, None), 0, None
+    resume, state, already, learned, keep = False, (None, None), 0, None, None
     if part.exists():
         try:
             done = read_poses(part)
             stored = json.loads(done.attrs.get("config", "{}"))
             if config_differences(cfg, stored) or done.attrs.get("session") != task.session:
                 raise FormatError("written for another configuration or session")
+            keep = resumable_rows(done)  # rows a backward pass changed: from its start again
+            done = done.head(keep)
             last, before, last_frame = resume_point(done)
             learned = None
             if last_frame is not None:
@@ -174,7 +176,7 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                  **tracker.hand_attributes(),
                  "batch_task": json.dumps({"name": task.name, "chunk": task.chunk, "tracked_from": task.tracked_from,
                                            "first": task.first, "end": task.end})}
-        writer = PosesWriter(part, STAGES, attrs, resume=resume)
+        writer = PosesWriter(part, STAGES, attrs, resume=resume, keep_rows=keep)
         rows, stopped = len(writer), False
 
         def counted(frames_):

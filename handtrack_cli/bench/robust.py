@@ -165,7 +165,7 @@ def run_tracker(session_dir: Path, cfg: Config, sequence: dict, observed: Callab
     from ..track import track_session
 
     s = Session(session_dir)
-    on_result = None if observed is None else (lambda r, tracker: observed(r.frame_index, tracker.last_observation))
+    on_result = None if observed is None else (lambda r, observation: observed(r.frame_index, observation))
     results = track_session(s, cfg, range(len(s)), on_result=on_result)
     steady = results[1:] or results
     total = float(np.mean([r.timing.get("total", 0.0) for r in steady]))

@@ -18,7 +18,7 @@ from ..io.frames import select_frames
 from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
-from ..track.tracker import STAGES, Tracker, resume_extras, resume_point, track_session
+from ..track.tracker import STAGES, Tracker, resumable_rows, resume_extras, resume_point, track_session
 from ._common import build_config, config_option, echo, progress, search_options
 
 
@@ -90,7 +90,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
         raise HandtrackError("no such directory for poses.h5", path.parent)
     if path.exists() and not (resume or overwrite or to_stdout):
         raise HandtrackError("already exists; --resume continues it, --overwrite replaces it", path)
-    last_pose = before_pose = None
+    last_pose = before_pose = keep = None
     learned = None
     recent: list[float] = []
     if resume and path.exists():
@@ -99,6 +99,9 @@ def track_command(session, output, start, end, step, particles, generations, bud
         diff = stored.differences(cfg)
         if diff:
             raise HandtrackError(f"cannot resume: written with another configuration ({'; '.join(diff[:3])})", path)
+        if len(done) and any(i > int(done.frame_index[-1]) for i in frames):
+            keep = resumable_rows(done)  # rows a backward pass changed: from its start again
+            done = done.head(keep)
         last_pose, before_pose, last_frame = resume_point(done)
         if last_frame is not None:
             frames = [i for i in frames if i > last_frame]
@@ -113,7 +116,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
     t0 = time.perf_counter()
     writer = None
     try:
-        writer = PosesWriter(path, STAGES, attrs, resume=resume,
+        writer = PosesWriter(path, STAGES, attrs, resume=resume, keep_rows=keep,
                              swarm_particles=cfg.pso.particles if save_swarm else None)
         track_session(s, cfg, frames, writer=writer, resume=(last_pose, before_pose, recent), save_swarm=save_swarm,
                       progress=lambda it: progress(it, total=len(frames), desc="tracking"), tracker=tracker,

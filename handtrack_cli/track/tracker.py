@@ -69,7 +69,13 @@ from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
 
 log = logging.getLogger(__name__)
 
-STAGES = ("load", "preprocess", "skin", "isolate", "landmarks", "kinematics", "render", "objective", "optimise", "total")
+#: Scores F of the last tracked frames the loss test by a score jump compares against (and a resumed run reads
+#: back from the rows written).
+RECENT_SCORES = 10
+#: poses.h5's timing/<stage> datasets; ``backward``: the frame's second search in a backward pass
+#: (``tracking.backward_frames``), its stages not counted in the others; ``total`` includes it.
+STAGES = ("load", "preprocess", "skin", "isolate", "landmarks", "kinematics", "render", "objective", "optimise",
+          "backward", "total")
 
 
 @dataclass
@@ -205,7 +211,7 @@ class Tracker:
         self._refine_scale_pending = False  # the landmarks' scale just became final: the depth refines it
         self.hand_estimate: dict = {}  # what was learned about the hand from the data (poses.h5 attribute)
         self.hand_changed = False  # set when the model changed; the caller records it and clears the flag
-        self._recent_f: deque = deque(maxlen=10)  # F of the last tracked frames (loss by a score jump)
+        self._recent_f: deque = deque(maxlen=RECENT_SCORES)  # F of the last tracked frames (loss by a score jump)
         self.skin_model = skin_model or SkinModel.from_config(cfg.skin)
         self.segmenter = Segmenter.from_config(cfg, self.skin_model)
         self.objective = Objective(cfg.objective, (cfg.segment.depth_min_m, cfg.segment.depth_max_m))
@@ -331,6 +337,48 @@ class Tracker:
     # -- one frame --
     def track(self, frame: Frame, load_s: float = 0.0) -> FrameResult:
         """Estimate the pose of ``frame``; never raises for a frame without a hand."""
+        return self._track(frame, load_s)
+
+    def track_backward(self, frames: list[Frame], forward: list[FrameResult], anchor: np.ndarray
+                       ) -> list[tuple[FrameResult, Observation | None]]:
+        """Track ``frames`` (in time order) again from the last to the first, starting from ``anchor`` (23,)
+        the pose of the frame after them; ``forward`` their results of the forward pass, whose pose is a
+        particle of each backward search (so the backward row is never worse by the search's own energy).
+        Returns per frame, in time order, the row kept (the backward search's; the forward row where it
+        had no pose) and the S_O it fitted, with the forward pass's stage times, the backward search's time
+        as ``backward`` and both in ``total``. The forward pass's state (previous poses, landmarks, recent
+        scores) is left as it was; nothing is learned about the hand (handedness, scale) from these frames
+        again: the forward pass goes on as if this had not run (a resumed run does too:
+        :func:`resumable_rows`)."""
+        saved = (self.previous, self.before, self.last_observation, list(self._recent_f),
+                 None if self.landmarks is None else self.landmarks.previous_uv)
+        out: list[tuple[FrameResult, Observation | None]] = []
+        try:
+            self.resume_from(anchor)
+            for frame, row in zip(frames[::-1], forward[::-1]):
+                if not np.isfinite(row.pose).all():
+                    out.append((row, None))
+                    self.resume_from(None)
+                    continue
+                back = self._track(frame, forward_pose=row.pose)
+                spent = back.timing.get("total", 0.0)
+                timing = {**row.timing, "backward": spent, "total": row.timing.get("total", 0.0) + spent}
+                if np.isfinite(back.pose).all():
+                    out.append((dataclasses.replace(back, status=row.status, timing=timing), self.last_observation))
+                else:
+                    out.append((dataclasses.replace(row, timing=timing), None))
+        finally:
+            self.previous, self.before, self.last_observation = saved[:3]
+            self._recent_f.clear()
+            self._recent_f.extend(saved[3])
+            if self.landmarks is not None:
+                self.landmarks.previous_uv = saved[4]
+        return out[::-1]
+
+    def _track(self, frame: Frame, load_s: float = 0.0, forward_pose: np.ndarray | None = None) -> FrameResult:
+        """:meth:`track`; ``forward_pose`` (23,): a backward pass (:meth:`track_backward`), with that pose
+        in the swarm and no learning of the hand."""
+        backward = forward_pose is not None
         t_start = time.perf_counter()
         ev = self.evaluator
         ev.clock.reset()
@@ -353,14 +401,14 @@ class Tracker:
             # crops as an uninterrupted one), else the blob
             hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
             flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self._hand_length_m(), hint)
-            if flm is not None and flm.found:
+            if flm is not None and flm.found and not backward:
                 self._learn_hand(flm, frame.index)
                 if self.hand_changed and self.previous is not None:
                     prev_kp = self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut:
             obs = cut_forearm(obs, prev_kp, self.intrinsics, self._forearm_margin(frame))
         self.last_observation = obs
-        rng = np.random.default_rng([self.cfg.pso.seed, frame.index])
+        rng = np.random.default_rng([self.cfg.pso.seed, frame.index] + ([1] if backward else []))
         t_opt = time.perf_counter()
         status = STATUS_TRACKED
         if self.previous is None:
@@ -376,6 +424,8 @@ class Tracker:
                 both = self._optimise(np.vstack([initial[:1], fit[None]]), obs, rng, generations=0)
                 if both.scores[1] < both.scores[0]:
                     initial[-1] = fit
+            if backward and len(initial) > 3:
+                initial[-2] = forward_pose
             swarm = self._optimise(initial, obs, rng, flm=flm)
             if self._lost(swarm, obs, flm):
                 retry = self._initialise(obs, rng, flm)
@@ -383,7 +433,7 @@ class Tracker:
                 # (an edge-on hand) must not pull a good fit away from the depth
                 if self._depth_score(retry) < self._depth_score(swarm):
                     swarm, status = retry, STATUS_REINITIALISED
-        if self._refine_scale_pending:
+        if self._refine_scale_pending and not backward:
             swarm = self._refine_scale(swarm, obs, rng, flm, frame.index)
         pose = swarm.best.astype(np.float32)
         kp = self.model.forward(pose.astype(np.float64)).keypoints[0]
@@ -622,13 +672,39 @@ def resume_point(done: Poses) -> tuple[np.ndarray | None, np.ndarray | None, int
     return last, before, int(done.frame_index[-1])
 
 
+def resumable_rows(done: Poses) -> int:
+    """How many of the rows already written a resumed run keeps, so that it goes on exactly as an
+    uninterrupted run: the forward pass's state after a row (the last pose and the one before it, the scores
+    F of the last :data:`RECENT_SCORES` tracked rows) is read back from the rows, which is exact unless one
+    of those rows was changed by a backward pass (``timing/backward`` > 0, ``tracking.backward_frames``).
+    Then the rows from that pass's (re-)initialised row on are tracked again (at most the pass's frames and
+    :data:`RECENT_SCORES` more), and so on back while that row's own history holds such rows. A pass that
+    had not been written (a run killed while it held its rows) left no rows at all."""
+    status = done.status
+    backward = done.timing.get("backward")
+    if backward is None or not len(done):
+        return len(done)
+    changed = np.asarray(backward) > 0
+    keep = len(done)
+    while keep > 0:
+        untracked = np.flatnonzero(~np.isin(status[:keep], (STATUS_TRACKED, STATUS_REINITIALISED)))
+        start = max(int(untracked[-1]) + 1 if len(untracked) else 0, keep - RECENT_SCORES)
+        hit = np.flatnonzero(changed[start:keep])
+        if not len(hit):
+            return keep
+        starts = np.flatnonzero(status[:start + int(hit[0]) + 1] == STATUS_REINITIALISED)
+        keep = int(starts[-1]) if len(starts) else 0
+    return 0
+
+
 def resume_extras(done: Poses) -> tuple[list[float], dict]:
     """What else a resumed run with landmarks needs from the rows already written (issue 16): the
-    scores F of the tracked rows since the last untracked one (the last 10: the loss test by a score
-    jump) and the learned hand (the ``hand_estimate`` attribute, for :meth:`Tracker.restore_hand`)."""
+    scores F of the tracked rows since the last untracked one (the last :data:`RECENT_SCORES`: the loss
+    test by a score jump) and the learned hand (the ``hand_estimate`` attribute, for
+    :meth:`Tracker.restore_hand`)."""
     tracked = np.isin(done.status, (STATUS_TRACKED, STATUS_REINITIALISED))
     since = len(tracked) - (int(np.flatnonzero(~tracked)[-1]) + 1 if (~tracked).any() else 0)
-    recent = [float(x) for x in done.score[len(tracked) - since:][-10:]]
+    recent = [float(x) for x in done.score[len(tracked) - since:][-RECENT_SCORES:]]
     try:
         estimate = json.loads(done.attrs.get("hand_estimate", "") or "{}")
     except ValueError:
@@ -645,14 +721,43 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     ``resume`` = (pose, pose_before) of the rows already written (see
     :meth:`Tracker.resume_from`). ``progress`` wraps the frame iterator
     (tqdm); ``on_bad_frame(BadFrame)`` is told of unreadable frames;
-    ``on_result(FrameResult, Tracker)`` of every frame done (the tracker's
-    ``last_observation`` is what that frame's swarm fitted). Returns the
-    results (also when interrupted: what was done is already written).
+    ``on_result(FrameResult, Observation or None)`` of every row written, with
+    the S_O its swarm fitted. With ``tracking.backward_frames``, the rows
+    from each (re-)initialisation on are tracked again backwards
+    (:meth:`Tracker.track_backward`) before they are written. Returns the
+    results (also when interrupted: what was written).
     """
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
     results: list[FrameResult] = []
     order = list(frames)
+    # tracking.backward_frames: the rows from a (re-)initialisation on are held back (with their frames) until
+    # that many more frames are tracked, then tracked again backwards and written (an interrupted run loses
+    # the held rows: --resume tracks them again, as an uninterrupted run would)
+    held: list[tuple[Frame, FrameResult, Observation | None]] = []
+    window = cfg.tracking.backward_frames
+
+    def emit(result: FrameResult, observation: Observation | None) -> None:
+        if writer is not None:
+            _append_whole(writer, PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
+                                          result.energy, result.status, result.timing,
+                                          result.swarm_hypotheses if save_swarm else None,
+                                          result.swarm_scores if save_swarm else None))
+        results.append(result)
+        if on_result is not None:
+            on_result(result, observation)
+
+    def release(anchor: np.ndarray | None) -> None:
+        """The held rows tracked backwards from ``anchor`` (the pose of the frame after them; None: from the
+        last held row's, which is written as it is), then written."""
+        rows, tail = held[:], []
+        held.clear()
+        if anchor is None and rows:
+            anchor, tail = rows[-1][1].pose, [rows.pop()[1:]]
+        kept = tracker.track_backward([f for f, _, _ in rows], [r for _, r, _ in rows], anchor) if rows else []
+        for result, observation in kept + tail:
+            emit(result, observation)
+
     # tracking.prefetch: frame k + 1 is read in a second thread while frame k is tracked; a frame's load time
     # is then what its reading added to the frame (the wait for it)
     loader = ThreadPoolExecutor(1, "handtrack-load") if cfg.tracking.prefetch else None
@@ -675,14 +780,17 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
                 writer.set_attributes(tracker.hand_attributes())
                 tracker.hand_changed = False
-            if writer is not None:
-                _append_whole(writer, PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
-                                              result.energy, result.status, result.timing,
-                                              result.swarm_hypotheses if save_swarm else None,
-                                              result.swarm_scores if save_swarm else None))
-            results.append(result)
-            if on_result is not None:
-                on_result(result, tracker)
+            observation = tracker.last_observation if on_result is not None else None  # (held: 2 MB a frame)
+            if held:
+                if result.status == STATUS_TRACKED and len(held) < window:
+                    held.append((item, result, observation))
+                    continue
+                release(result.pose if result.status == STATUS_TRACKED else None)
+            if result.status == STATUS_REINITIALISED and window > 0:
+                held.append((item, result, observation))
+            else:
+                emit(result, observation)
+        release(None)
     finally:
         if loader is not None:
             loader.shutdown(wait=True, cancel_futures=True)

@@ -1,8 +1,8 @@
 """Rows of the tracker before issue 16 on examples/session (frames 0-9, one worker, seed 0).
 
 ``tracker_before_landmarks.npz`` was written by this script at commit 9773a79 (main before the
-landmarks existed). Run today it tracks with ``landmarks.enabled = false``, which must give the same
-file (``tests/test_track_landmarks.py`` checks that through the CLI).
+landmarks existed). Run today with ``landmarks.enabled = false`` and the other settings of then, it must
+give the same file (``tests/test_track_landmarks.py`` names them and checks that through the CLI).
 """
 
 import numpy as np
