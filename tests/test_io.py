@@ -66,6 +66,21 @@ def test_resume_appends_after_the_last_row(tmp_path):
     assert list(read_poses(p).frame_index) == [0, 1]
 
 
+def test_resume_can_keep_only_the_first_rows(tmp_path):
+    """keep_rows drops the rows after the first n from every dataset; the next row follows them."""
+    p = tmp_path / "poses.h5"
+    with PosesWriter(p, STAGES, ATTRS, swarm_particles=4) as w:
+        for i in range(5):
+            w.append(row(i, swarm=True))
+    with PosesWriter(p, STAGES, ATTRS, resume=True, keep_rows=2) as w:
+        assert w.done == {0, 1} and w.last_frame == 1 and len(w) == 2
+        w.append(row(2, swarm=True))
+    check_format("poses", p)
+    got = read_poses(p)
+    assert list(got.frame_index) == [0, 1, 2] and got.swarm_scores.shape == (3, 4)
+    assert got.head(2).timing["render"].tolist() == got.timing["render"][:2].tolist()
+
+
 def test_resume_refuses_another_session(tmp_path):
     p = tmp_path / "poses.h5"
     with PosesWriter(p, STAGES, ATTRS) as w:
