@@ -45,7 +45,7 @@ def test_the_backward_pass_changes_no_row_after_its_window():
 
 def test_a_displaced_start_is_pulled_back_by_the_backward_pass():
     """Rows 0-4 put 4 cm to the side, then tracked again backwards from frame 5's good pose: every row comes
-    back within 10 mm of the ground truth, and the tracker's forward state is as it was."""
+    back within 10 mm of the ground truth, and the tracker's forward state (its adapted skin too) is as it was."""
     cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.backward_frames": 0})
     s, truth = Session(EXAMPLE), read_ground_truth(EXAMPLE / "ground_truth.h5").keypoints
     frames = [s.read(i) for i in range(5)]
@@ -57,9 +57,11 @@ def test_a_displaced_start_is_pulled_back_by_the_backward_pass():
             pose[POS] += np.float32([0.04, 0.0, 0.0])
             kp = tracker.model.forward(pose.astype(np.float64)).keypoints[0].astype(np.float32)
             displaced.append(dataclasses.replace(r, pose=pose, keypoints=kp))
-        previous = tracker.previous.copy()
+        previous, skin = tracker.previous.copy(), tracker.segmenter.adaptive.state()
         kept = tracker.track_backward(frames, displaced, good[5].pose)
         assert np.array_equal(tracker.previous, previous)
+        after = tracker.segmenter.adaptive.state()
+        assert after[0] == skin[0] and np.array_equal(after[1], skin[1]) and after[3] is skin[3]  # skin: as it was
     err = lambda rows: [1000 * np.linalg.norm(r.keypoints - truth[i], axis=1).mean()  # noqa: E731
                         for i, r in enumerate(rows)]
     assert min(err(displaced)) > 30

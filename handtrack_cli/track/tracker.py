@@ -347,11 +347,11 @@ class Tracker:
         Returns per frame, in time order, the row kept (the backward search's; the forward row where it
         had no pose) and the S_O it fitted, with the forward pass's stage times, the backward search's time
         as ``backward`` and both in ``total``. The forward pass's state (previous poses, landmarks, recent
-        scores) is left as it was; nothing is learned about the hand (handedness, scale) from these frames
-        again: the forward pass goes on as if this had not run (a resumed run does too:
-        :func:`resumable_rows`)."""
+        scores, the adapted skin) is left as it was; nothing is learned about the hand (handedness, scale,
+        skin colour) from these frames again: the forward pass goes on as if this had not run (a resumed
+        run does too: :func:`resumable_rows`)."""
         saved = (self.previous, self.before, self.last_observation, list(self._recent_f),
-                 None if self.landmarks is None else self.landmarks.previous_uv)
+                 None if self.landmarks is None else self.landmarks.previous_uv, self.segmenter.adaptive.state())
         out: list[tuple[FrameResult, Observation | None]] = []
         try:
             self.resume_from(anchor)
@@ -373,6 +373,7 @@ class Tracker:
             self._recent_f.extend(saved[3])
             if self.landmarks is not None:
                 self.landmarks.previous_uv = saved[4]
+            self.segmenter.adaptive.restore(saved[5])  # the skin is not adapted to these frames twice
         return out[::-1]
 
     def _track(self, frame: Frame, load_s: float = 0.0, forward_pose: np.ndarray | None = None) -> FrameResult:
