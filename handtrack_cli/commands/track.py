@@ -45,8 +45,10 @@ from ._common import build_config, config_option, echo, progress, search_options
 @click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
               help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
                    "thesis's tracker as before this feature (bit for bit with its observation and meshes: "
-                   "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005).")
-@click.option("--resume", is_flag=True, help="Continue an interrupted OUTPUT from its last row.")
+                   "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005, "
+                   "tracking.backward_frames = 0).")
+@click.option("--resume", is_flag=True, help="Continue an interrupted OUTPUT from its last row (from the start of a "
+              "backward pass over a start whose rows are among the last 10: tracking.backward_frames).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUTPUT (without it, an existing file is kept).")
 @click.option("--save-swarm", is_flag=True, help="Also store each frame's last generation (for render-overlay --swarm).")
 def track_command(session, output, start, end, step, particles, generations, budget, config_path, skin_path,
