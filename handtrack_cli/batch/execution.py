@@ -36,7 +36,7 @@ from ..config import Config, from_dict
 from ..errors import FormatError, HandtrackError
 from ..io import STATUS_NAMES, Poses, PosesWriter, Session, count_rows, read_poses
 from ..observe import SkinModel
-from ..track import STAGES, Tracker, resumable_rows, resume_extras, resume_point, track_session
+from ..track import STAGES, Tracker, plan_resume, track_session
 from .planning import Task
 
 EGL_DEVICE_VARIABLE = "EGL_DEVICE_ID"
@@ -153,18 +153,10 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
             stored = json.loads(done.attrs.get("config", "{}"))
             if config_differences(cfg, stored) or done.attrs.get("session") != task.session:
                 raise FormatError("written for another configuration or session")
-            keep = resumable_rows(done)  # rows a backward pass changed: from its start again
-            done = done.head(keep)
-            last, before, last_frame = resume_point(done)
-            learned = None
-            if last_frame is not None:
-                frames = [i for i in frames if i > last_frame]
-                recent, estimate = resume_extras(done)
-                learned = (estimate, last_frame)
-                last_state = (last, before, recent)
-            else:
-                last_state = (last, before)
-            resume, state, already = True, last_state, len(done)
+            plan = plan_resume(done)  # rows a backward pass changed: from its start again
+            if plan.last_frame is not None:
+                frames = [i for i in frames if i > plan.last_frame]
+            resume, state, already, learned, keep = True, plan.state, plan.keep, plan.learned, plan.keep
         except (FormatError, OSError, KeyError, ValueError, RuntimeError):
             part.unlink()  # a file a killed worker left unreadable: track the task afresh
     tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)

@@ -18,7 +18,7 @@ from ..io.frames import select_frames
 from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
-from ..track.tracker import STAGES, Tracker, resumable_rows, resume_extras, resume_point, track_session
+from ..track.tracker import STAGES, Tracker, plan_resume, track_session
 from ._common import build_config, config_option, echo, progress, search_options
 
 
@@ -101,14 +101,11 @@ def track_command(session, output, start, end, step, particles, generations, bud
         diff = stored.differences(cfg)
         if diff:
             raise HandtrackError(f"cannot resume: written with another configuration ({'; '.join(diff[:3])})", path)
-        if len(done) and any(i > int(done.frame_index[-1]) for i in frames):
-            keep = resumable_rows(done)  # rows a backward pass changed: from its start again
-            done = done.head(keep)
-        last_pose, before_pose, last_frame = resume_point(done)
-        if last_frame is not None:
-            frames = [i for i in frames if i > last_frame]
-            recent, estimate = resume_extras(done)
-            learned = (estimate, last_frame)
+        # rows a backward pass changed are tracked again from its start, unless no frame is left to track
+        plan = plan_resume(done, track_again=bool(len(done)) and any(i > int(done.frame_index[-1]) for i in frames))
+        keep, (last_pose, before_pose, recent), learned = plan.keep, plan.state, plan.learned
+        if plan.last_frame is not None:
+            frames = [i for i in frames if i > plan.last_frame]
     attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": str(session)}
 
     tracker = Tracker(cfg, s.size, s.intrinsics, skin_model=skin_model)

@@ -344,8 +344,8 @@ class Tracker:
         """Track ``frames`` (in time order) again from the last to the first, starting from ``anchor`` (23,)
         the pose of the frame after them; ``forward`` their results of the forward pass, whose pose is a
         particle of each backward search (so the backward row is never worse by the search's own energy).
-        Returns per frame, in time order, the row kept (the backward search's; the forward row where it
-        had no pose) and the S_O it fitted, with the forward pass's stage times, the backward search's time
+        Returns per frame, in time order, the row kept (the backward search's; the forward row where the
+        backward pass found no hand) and the S_O it fitted, with the forward pass's stage times, the backward search's time
         as ``backward`` and both in ``total``. The forward pass's state (previous poses, landmarks, recent
         scores, the adapted skin) is left as it was; nothing is learned about the hand (handedness, scale,
         skin colour) from these frames again: the forward pass goes on as if this had not run (a resumed
@@ -355,11 +355,7 @@ class Tracker:
         out: list[tuple[FrameResult, Observation | None]] = []
         try:
             self.resume_from(anchor)
-            for frame, row in zip(frames[::-1], forward[::-1]):
-                if not np.isfinite(row.pose).all():
-                    out.append((row, None))
-                    self.resume_from(None)
-                    continue
+            for frame, row in zip(frames[::-1], forward[::-1]):  # every held row has a pose
                 back = self._track(frame, forward_pose=row.pose)
                 spent = back.timing.get("total", 0.0)
                 timing = {**row.timing, "backward": spent, "total": row.timing.get("total", 0.0) + spent}
@@ -696,6 +692,34 @@ def resumable_rows(done: Poses) -> int:
         starts = np.flatnonzero(status[:start + int(hit[0]) + 1] == STATUS_REINITIALISED)
         keep = int(starts[-1]) if len(starts) else 0
     return 0
+
+
+@dataclass(frozen=True)
+class ResumePlan:
+    """How a resumed run goes on from the rows already written (:func:`plan_resume`).
+
+    ``keep``: the rows it keeps (:func:`resumable_rows`; the rest are tracked again); ``last_frame``: the
+    frame index of the last row kept (None: none); ``state``: (pose, pose before, recent scores F) for
+    :func:`track_session`'s ``resume``; ``learned``: (hand_estimate, last_frame) for
+    :meth:`Tracker.restore_hand`, None when no row is kept.
+    """
+
+    keep: int
+    last_frame: int | None
+    state: tuple
+    learned: tuple | None
+
+
+def plan_resume(done: Poses, track_again: bool = True) -> ResumePlan:
+    """Where a resumed run continues ``done`` (:func:`resumable_rows`, :func:`resume_point`,
+    :func:`resume_extras`); ``track_again`` false keeps every row (no frame is left to track)."""
+    keep = resumable_rows(done) if track_again else len(done)
+    done = done.head(keep)
+    last, before, last_frame = resume_point(done)
+    if last_frame is None:
+        return ResumePlan(keep, None, (last, before, []), None)
+    recent, estimate = resume_extras(done)
+    return ResumePlan(keep, last_frame, (last, before, recent), (estimate, last_frame))
 
 
 def resume_extras(done: Poses) -> tuple[list[float], dict]:
