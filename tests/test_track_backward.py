@@ -45,12 +45,17 @@ def test_the_backward_pass_changes_no_row_after_its_window():
 
 def test_a_displaced_start_is_pulled_back_by_the_backward_pass():
     """Rows 0-4 put 4 cm to the side, then tracked again backwards from frame 5's good pose: every row comes
-    back within 10 mm of the ground truth, and the tracker's forward state (its adapted skin too) is as it was."""
+    back within 10 mm of the ground truth, and the tracker's forward state (its adapted skin too: the frames are
+    not observed again) is as it was."""
     cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.backward_frames": 0})
     s, truth = Session(EXAMPLE), read_ground_truth(EXAMPLE / "ground_truth.h5").keypoints
     frames = [s.read(i) for i in range(5)]
     with Tracker(cfg, s.size, s.intrinsics) as tracker:
-        good = [tracker.track(f) for f in frames] + [tracker.track(s.read(5))]
+        good, sightings = [], []
+        for f in frames:
+            good.append(tracker.track(f))
+            sightings.append(tracker.last_sighting)
+        good.append(tracker.track(s.read(5)))
         displaced = []
         for r in good[:5]:
             pose = r.pose.copy()
@@ -58,7 +63,7 @@ def test_a_displaced_start_is_pulled_back_by_the_backward_pass():
             kp = tracker.model.forward(pose.astype(np.float64)).keypoints[0].astype(np.float32)
             displaced.append(dataclasses.replace(r, pose=pose, keypoints=kp))
         previous, skin = tracker.previous.copy(), tracker.segmenter.adaptive.state()
-        kept = tracker.track_backward(frames, displaced, good[5].pose)
+        kept = tracker.track_backward(sightings, displaced, good[5].pose)
         assert np.array_equal(tracker.previous, previous)
         after = tracker.segmenter.adaptive.state()
         assert after[0] == skin[0] and np.array_equal(after[1], skin[1]) and after[3] is skin[3]  # skin: as it was

@@ -102,6 +102,20 @@ class FrameResult:
 # Hypothesis evaluation, optionally split over worker processes
 # ---------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class Sighting:
+    """What the tracker saw of one frame before its search (:meth:`Tracker.track`): ``observation`` the
+    frame's :class:`Observation` as isolated (before the forearm cut, which depends on the previous pose),
+    ``landmarks`` the network's answer (None: no landmark stage), ``colour`` whether the frame had colour.
+    A backward pass (:meth:`Tracker.track_backward`) searches these again rather than observing the frames
+    twice; holding one costs about 2 MB at 640x480 (the S_O, D_O, skin and candidate images)."""
+
+    frame_index: int
+    observation: Observation
+    landmarks: FrameLandmarks | None
+    colour: bool
+
+
 def _worker_main(conn, renderer: DepthRenderer, objective: Objective) -> None:
     """A render worker: scores its share of every generation (spawned process)."""
     obs = None
@@ -222,6 +236,7 @@ class Tracker:
         self.evaluator = Evaluator(self.model, renderer, self.objective, workers=cfg.tracking.workers)
         self._tiled_for: tuple[Observation, Roi] | None = None  # what the evaluator's tiles were made from
         self.last_observation: Observation | None = None  # what the last frame's swarm fitted (None: no hand)
+        self.last_sighting: Sighting | None = None  # what was seen of the last frame before its search
         self.pso = PSO(cfg.pso, self.model.lower, self.model.upper, self.model)
         self.amplitudes = disturbance_amplitudes(cfg.init)
         self.previous: np.ndarray | None = None  # (23,) float32-rounded pose of the last tracked frame
@@ -316,7 +331,7 @@ class Tracker:
             return None if p is None or not np.isfinite(p).all() else p
         self.previous = valid(pose)
         self.before = valid(before) if self.previous is not None else None
-        self.last_observation = None
+        self.last_observation = self.last_sighting = None
         self._recent_f.clear()
         if self.landmarks is not None:
             self.landmarks.reset()
@@ -327,62 +342,23 @@ class Tracker:
         """(3,) the centre of a hand's keypoints (21, 3), metres."""
         return keypoints.mean(axis=0)
 
-    def _forearm_margin(self, frame: Frame) -> float:
-        """Where the forearm cut lies from the previous pose's wrist, metres (``cut_forearm``'s margin)."""
+    def _forearm_margin(self, colour: bool) -> float:
+        """Where the forearm cut lies from the previous pose's wrist, metres (``cut_forearm``'s margin), for a
+        frame with or without ``colour``."""
         tc = self.cfg.tracking
-        if frame.rgb is None:
+        if not colour:
             return tc.forearm_cut_depth_only_m
         return forearm_margin(float(finger_curl(self.previous)), tc.forearm_cut_m, tc.forearm_cut_fist_m)
 
-    # -- one frame --
     def track(self, frame: Frame, load_s: float = 0.0) -> FrameResult:
-        """Estimate the pose of ``frame``; never raises for a frame without a hand."""
-        return self._track(frame, load_s)
-
-    def track_backward(self, frames: list[Frame], forward: list[FrameResult], anchor: np.ndarray
-                       ) -> list[tuple[FrameResult, Observation | None]]:
-        """Track ``frames`` (in time order) again from the last to the first, starting from ``anchor`` (23,)
-        the pose of the frame after them; ``forward`` their results of the forward pass, whose pose is a
-        particle of each backward search (so the backward row is never worse by the search's own energy).
-        Returns per frame, in time order, the row kept (the backward search's; the forward row where the
-        backward pass found no hand) and the S_O it fitted, with the forward pass's stage times, the backward search's time
-        as ``backward`` and both in ``total``. The forward pass's state (previous poses, landmarks, recent
-        scores, the adapted skin) is left as it was; nothing is learned about the hand (handedness, scale,
-        skin colour) from these frames again: the forward pass goes on as if this had not run (a resumed
-        run does too: :func:`resumable_rows`)."""
-        saved = (self.previous, self.before, self.last_observation, list(self._recent_f),
-                 None if self.landmarks is None else self.landmarks.previous_uv, self.segmenter.adaptive.state())
-        out: list[tuple[FrameResult, Observation | None]] = []
-        try:
-            self.resume_from(anchor)
-            for frame, row in zip(frames[::-1], forward[::-1]):  # every held row has a pose
-                back = self._track(frame, forward_pose=row.pose)
-                spent = back.timing.get("total", 0.0)
-                timing = {**row.timing, "backward": spent, "total": row.timing.get("total", 0.0) + spent}
-                if np.isfinite(back.pose).all():
-                    out.append((dataclasses.replace(back, status=row.status, timing=timing), self.last_observation))
-                else:
-                    out.append((dataclasses.replace(row, timing=timing), None))
-        finally:
-            self.previous, self.before, self.last_observation = saved[:3]
-            self._recent_f.clear()
-            self._recent_f.extend(saved[3])
-            if self.landmarks is not None:
-                self.landmarks.previous_uv = saved[4]
-            self.segmenter.adaptive.restore(saved[5])  # the skin is not adapted to these frames twice
-        return out[::-1]
-
-    def _track(self, frame: Frame, load_s: float = 0.0, forward_pose: np.ndarray | None = None) -> FrameResult:
-        """:meth:`track`; ``forward_pose`` (23,): a backward pass (:meth:`track_backward`), with that pose
-        in the swarm and no learning of the hand."""
-        backward = forward_pose is not None
+        """Estimate the pose of ``frame``; never raises for a frame without a hand. What was seen of the
+        frame before its search is left in ``last_sighting`` (None: no hand found)."""
         t_start = time.perf_counter()
-        ev = self.evaluator
-        ev.clock.reset()
+        self.evaluator.clock.reset()
         prev_kp = None if self.previous is None else self.model.forward(self.previous).keypoints[0]
         obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp))
         timing = {"load": load_s, **obs.timing}
-        self.last_observation = None
+        self.last_observation = self.last_sighting = None
         if not obs.hand_found:
             self.previous = self.before = None
             if self.landmarks is not None:
@@ -390,7 +366,6 @@ class Tracker:
                 self._recent_f.clear()
             timing["total"] = time.perf_counter() - t_start + load_s
             return FrameResult.empty(frame.index, STATUS_NO_HAND, timing)
-
         flm = None
         if self.landmarks is not None:
             self.landmarks.clock.reset()
@@ -398,14 +373,62 @@ class Tracker:
             # crops as an uninterrupted one), else the blob
             hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
             flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self._hand_length_m(), hint)
-            if flm is not None and flm.found and not backward:
+            if flm is not None and flm.found:
                 self._learn_hand(flm, frame.index)
-                if self.hand_changed and self.previous is not None:
-                    prev_kp = self.model.forward(self.previous).keypoints[0]
+        self.last_sighting = Sighting(frame.index, obs, flm, frame.rgb is not None)
+        return self._search(self.last_sighting, timing, t_start)
+
+    def track_backward(self, sightings: list[Sighting], forward: list[FrameResult], anchor: np.ndarray
+                       ) -> list[tuple[FrameResult, Observation | None]]:
+        """Search the frames of ``sightings`` (in time order; what the forward pass saw of them) again from
+        the last to the first, starting from ``anchor`` (23,) the pose of the frame after them; ``forward``
+        their results of the forward pass, whose pose is a particle of each backward search (so the backward
+        row is never worse by the search's own energy). The frames are not observed again: each search
+        fits the forward pass's S_O (cut at the backward pass's own previous wrist) and landmarks.
+        Returns per frame, in time order, the row kept (the backward search's; the forward row where the
+        backward search gave no pose) and the S_O it fitted, with the forward pass's stage times, the backward
+        search's time as ``backward`` and both in ``total``. The forward pass's state (previous poses, landmarks,
+        recent scores) is left as it was; nothing is learned about the hand (handedness, scale, skin colour)
+        from these frames again: the forward pass goes on as if this had not run (a resumed run does too:
+        :func:`resumable_rows`)."""
+        saved = (self.previous, self.before, self.last_observation, self.last_sighting, list(self._recent_f),
+                 None if self.landmarks is None else self.landmarks.previous_uv)
+        out: list[tuple[FrameResult, Observation | None]] = []
+        try:
+            self.resume_from(anchor)
+            for sight, row in zip(sightings[::-1], forward[::-1]):  # every held row has a pose
+                t_start = time.perf_counter()
+                self.evaluator.clock.reset()
+                if self.landmarks is not None:
+                    self.landmarks.clock.reset()
+                back = self._search(sight, {}, t_start, forward_pose=row.pose)
+                spent = back.timing["total"]
+                timing = {**row.timing, "backward": spent, "total": row.timing.get("total", 0.0) + spent}
+                if np.isfinite(back.pose).all():
+                    out.append((dataclasses.replace(back, status=row.status, timing=timing), self.last_observation))
+                else:
+                    out.append((dataclasses.replace(row, timing=timing), None))
+        finally:
+            self.previous, self.before, self.last_observation, self.last_sighting = saved[:4]
+            self._recent_f.clear()
+            self._recent_f.extend(saved[4])
+            if self.landmarks is not None:
+                self.landmarks.previous_uv = saved[5]
+        return out[::-1]
+
+    def _search(self, sight: Sighting, timing: dict, t_start: float,
+                forward_pose: np.ndarray | None = None) -> FrameResult:
+        """The swarm's search of one frame from what was seen of it (``timing``: its stage times so far,
+        ``t_start`` when the frame began); ``forward_pose`` (23,): a backward pass (:meth:`track_backward`),
+        with that pose in the swarm and no learning of the hand."""
+        backward = forward_pose is not None
+        ev = self.evaluator
+        obs, flm = sight.observation, sight.landmarks
+        prev_kp = None if self.previous is None else self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut:
-            obs = cut_forearm(obs, prev_kp, self.intrinsics, self._forearm_margin(frame))
+            obs = cut_forearm(obs, prev_kp, self.intrinsics, self._forearm_margin(sight.colour))
         self.last_observation = obs
-        rng = np.random.default_rng([self.cfg.pso.seed, frame.index] + ([1] if backward else []))
+        rng = np.random.default_rng([self.cfg.pso.seed, sight.frame_index] + ([1] if backward else []))
         t_opt = time.perf_counter()
         status = STATUS_TRACKED
         if self.previous is None:
@@ -431,7 +454,7 @@ class Tracker:
                 if self._depth_score(retry) < self._depth_score(swarm):
                     swarm, status = retry, STATUS_REINITIALISED
         if self._refine_scale_pending and not backward:
-            swarm = self._refine_scale(swarm, obs, rng, flm, frame.index)
+            swarm = self._refine_scale(swarm, obs, rng, flm, sight.frame_index)
         pose = swarm.best.astype(np.float32)
         kp = self.model.forward(pose.astype(np.float64)).keypoints[0]
         energy = swarm.best_detail  # as the search scored the chosen hypothesis
@@ -447,10 +470,10 @@ class Tracker:
             timing["landmarks"] = lm["landmarks"] + lm["ik"]
             inside += lm["ik"]  # the inverse kinematics ran inside the optimisation's clock
         timing["optimise"] = max(0.0, elapsed - inside)
-        timing["total"] = time.perf_counter() - t_start + load_s
+        timing["total"] = time.perf_counter() - t_start + timing.get("load", 0.0)
         # the last generation, best first; an initialisation search's larger swarm is cut to p particles
         keep = np.argsort(swarm.scores, kind="stable")[:self.cfg.pso.particles]
-        return FrameResult(frame.index, pose, kp.astype(np.float32), score, energy.astype(np.float32), status,
+        return FrameResult(sight.frame_index, pose, kp.astype(np.float32), score, energy.astype(np.float32), status,
                            timing, swarm.positions[keep].astype(np.float32), swarm.scores[keep].astype(np.float32))
 
     def _predict(self) -> np.ndarray | None:
@@ -748,18 +771,19 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     (tqdm); ``on_bad_frame(BadFrame)`` is told of unreadable frames;
     ``on_result(FrameResult, Observation or None)`` of every row written, with
     the S_O its swarm fitted. With ``tracking.backward_frames``, the rows
-    from each (re-)initialisation on are tracked again backwards
-    (:meth:`Tracker.track_backward`) before they are written. Returns the
+    from each (re-)initialisation on are searched again backwards
+    (:meth:`Tracker.track_backward`, on what the forward pass saw of their
+    frames) before they are written. Returns the
     results (also when interrupted: what was written).
     """
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
     results: list[FrameResult] = []
     order = list(frames)
-    # tracking.backward_frames: the rows from a (re-)initialisation on are held back (with their frames) until
-    # that many more frames are tracked, then tracked again backwards and written (an interrupted run loses
+    # tracking.backward_frames: the rows from a (re-)initialisation on are held back (with what was seen of
+    # their frames) until that many more frames are tracked, then searched again backwards and written (an interrupted run loses
     # the held rows: --resume tracks them again, as an uninterrupted run would)
-    held: list[tuple[Frame, FrameResult, Observation | None]] = []
+    held: list[tuple[Sighting, FrameResult, Observation | None]] = []
     window = cfg.tracking.backward_frames
 
     def emit(result: FrameResult, observation: Observation | None) -> None:
@@ -779,7 +803,7 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
         held.clear()
         if anchor is None and rows:
             anchor, tail = rows[-1][1].pose, [rows.pop()[1:]]
-        kept = tracker.track_backward([f for f, _, _ in rows], [r for _, r, _ in rows], anchor) if rows else []
+        kept = tracker.track_backward([s for s, _, _ in rows], [r for _, r, _ in rows], anchor) if rows else []
         for result, observation in kept + tail:
             emit(result, observation)
 
@@ -808,11 +832,11 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             observation = tracker.last_observation if on_result is not None else None  # (held: 2 MB a frame)
             if held:
                 if result.status == STATUS_TRACKED and len(held) < window:
-                    held.append((item, result, observation))
+                    held.append((tracker.last_sighting, result, observation))
                     continue
                 release(result.pose if result.status == STATUS_TRACKED else None)
             if result.status == STATUS_REINITIALISED and window > 0:
-                held.append((item, result, observation))
+                held.append((tracker.last_sighting, result, observation))
             else:
                 emit(result, observation)
         release(None)
