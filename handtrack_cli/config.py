@@ -247,6 +247,8 @@ class TrackingConfig:
     backward_frames: int = _doc("offline start-up: from each (re-)initialisation, this many frames are tracked "
                                 "again backwards from the next frame's pose, their forward pose a particle of "
                                 "each search; 0 = forward only (before 0.8.0)", default=25)
+    backward_generations: int = _doc("PSO generations of each backward search (it starts from the next frame's "
+                                     "pose, as a tracked frame does); 0 = pso.generations", default=0)
 
 
 @dataclass(frozen=True)
@@ -453,6 +455,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
         (cfg.tracking.backward_frames >= 0, "tracking.backward_frames", "must be >= 0"),
+        (cfg.tracking.backward_generations >= 0, "tracking.backward_generations", "must be >= 0"),
         *((-0.05 <= getattr(cfg.tracking, key) <= 0.05, f"tracking.{key}", "must be within -0.05..0.05 m")
           for key in ("forearm_cut_m", "forearm_cut_depth_only_m", "forearm_cut_fist_m")),
         (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",

@@ -446,7 +446,8 @@ class Tracker:
                     initial[-1] = fit
             if backward and len(initial) > 3:
                 initial[-2] = forward_pose
-            swarm = self._optimise(initial, obs, rng, flm=flm)
+            generations = (self.cfg.tracking.backward_generations or None) if backward else None
+            swarm = self._optimise(initial, obs, rng, generations, flm=flm)
             if self._lost(swarm, obs, flm):
                 retry = self._initialise(obs, rng, flm)
                 # the depth decides (F, without the landmark term): landmarks that are wrong but confident
