@@ -46,6 +46,7 @@ def test_partial_file_keeps_other_defaults(tmp_path):
     ("[pso]\nc1 = 1.0\nc2 = 1.0\n", "pso.c1"),
     ("[landmarks]\nblob_articulations = 'open-palm, claw'\n", "landmarks.blob_articulations"),
     ("[tracking]\nbackward_frames = -1\n", "tracking.backward_frames"),
+    ("[tracking]\nbackward_generations = -1\n", "tracking.backward_generations"),
 ])
 def test_bad_files_name_the_key(tmp_path, text, key):
     p = tmp_path / "c.toml"

@@ -43,11 +43,13 @@ def test_the_backward_pass_changes_no_row_after_its_window():
     assert any(not np.array_equal(a.pose, b.pose) for a, b in zip(forward[:4], both[:4]))
 
 
-def test_a_displaced_start_is_pulled_back_by_the_backward_pass():
-    """Rows 0-4 put 4 cm to the side, then tracked again backwards from frame 5's good pose: every row comes
-    back within 10 mm of the ground truth, and the tracker's forward state (its adapted skin too: the frames are
-    not observed again) is as it was."""
-    cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.backward_frames": 0})
+@pytest.mark.parametrize("generations", [0, 4])
+def test_a_displaced_start_is_pulled_back_by_the_backward_pass(generations):
+    """Rows 0-4 put 4 cm to the side, then tracked again backwards from frame 5's good pose (with the forward
+    search's generations, and with 4): every row comes back within 10 mm of the ground truth, and the tracker's
+    forward state (its adapted skin too: the frames are not observed again) is as it was."""
+    cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.backward_frames": 0,
+                             "tracking.backward_generations": generations})
     s, truth = Session(EXAMPLE), read_ground_truth(EXAMPLE / "ground_truth.h5").keypoints
     frames = [s.read(i) for i in range(5)]
     with Tracker(cfg, s.size, s.intrinsics) as tracker:
