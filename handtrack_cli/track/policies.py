@@ -19,7 +19,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import TrackingConfig
 from ..observe import Observation
-from ..pose import MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
+from ..pose import FINGER_ANGLES, MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
 from ..rotations import quat_from_axis_angle, quat_multiply, quaternion_to_matrix
 from .pso import disturbed_copies
 
@@ -43,6 +43,16 @@ def predict_pose(previous: np.ndarray, before: np.ndarray, model=None) -> np.nda
     if np.dot(prev[QUAT], before[QUAT]) < 0:
         before[QUAT] = -before[QUAT]
     return project_to_pose_space(2.0 * prev - before, model)
+
+
+def finger_swaps(pose: np.ndarray, fit: np.ndarray) -> np.ndarray:
+    """(5, 23) copies of ``pose`` (23,), the k-th with the angles of finger k (:data:`~handtrack_cli.pose.FINGERS`
+    order) taken from ``fit`` (23,): the landmarks' answer one finger at a time, so that one finger stuck in
+    a wrong place (a thumb behind the fist) can move back alone while the rest of the hand stays as it was."""
+    swaps = np.repeat(np.asarray(pose, dtype=np.float64)[None], len(FINGER_ANGLES), axis=0)
+    for k, angles in enumerate(FINGER_ANGLES):  # five fingers
+        swaps[k, angles] = fit[angles]
+    return swaps
 
 
 def seed_swarm(pose: np.ndarray, particles: int, amplitudes: np.ndarray, spread: float,

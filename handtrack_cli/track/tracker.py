@@ -48,7 +48,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import FINGER_ANGLES, MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
+from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
@@ -57,6 +57,7 @@ from .policies import (
     blob_poses,
     cut_forearm,
     far_from_landmarks,
+    finger_swaps,
     forearm_margin,
     orientation_poses,
     predict_pose,
@@ -444,12 +445,10 @@ class Tracker:
                 both = self._optimise(np.vstack([initial[:1], fit[None]]), obs, rng, generations=0)
                 if both.scores[1] < both.scores[0]:
                     initial[-1] = fit
-                if self.cfg.landmarks.track_fit_fingers and len(initial) >= 3 + 2 * len(FINGER_ANGLES):
-                    # one finger at a time from the fit, the rest of the hand as it was
-                    for k, angles in enumerate(FINGER_ANGLES):
-                        swap = initial[0].copy()
-                        swap[angles] = fit[angles]
-                        initial[-3 - k] = swap
+                swaps = finger_swaps(initial[0], fit) if self.cfg.landmarks.track_fit_fingers else ()
+                if len(swaps) and len(initial) >= 3 + 2 * len(swaps):
+                    # in place of disturbed copies (after the previous and predicted poses, before the last two)
+                    initial[-2 - len(swaps):-2] = swaps[::-1]
             if backward and len(initial) > 3:
                 initial[-2] = forward_pose
             generations = (self.cfg.tracking.backward_generations or None) if backward else None
