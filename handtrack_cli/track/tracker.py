@@ -48,7 +48,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
+from ..pose import FINGER_ANGLES, MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
@@ -442,13 +442,16 @@ class Tracker:
                 # the depth prefers it to the last pose (F without E_lm): confident but wrong landmarks (a
                 # ball read as the thumb) must not carry the swarm off the hand
                 fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
-                both = self._optimise(np.vstack([initial[:1], fit[None]]), obs, rng, generations=0)
+                # landmarks.track_fit_fingers: also the last pose with one finger from the fit (five), each
+                # kept when the depth prefers it too, in place of disturbed copies (before the last two)
+                swaps = finger_swaps(initial[0], fit) if self.cfg.landmarks.track_fit_fingers and len(
+                    initial) >= 3 + 2 * len(FINGER_ANGLES) else np.zeros((0, N_POSE))
+                both = self._optimise(np.vstack([initial[:1], fit[None], swaps]), obs, rng, generations=0)
                 if both.scores[1] < both.scores[0]:
                     initial[-1] = fit
-                swaps = finger_swaps(initial[0], fit) if self.cfg.landmarks.track_fit_fingers else ()
-                if len(swaps) and len(initial) >= 3 + 2 * len(swaps):
-                    # in place of disturbed copies (after the previous and predicted poses, before the last two)
-                    initial[-2 - len(swaps):-2] = swaps[::-1]
+                better = swaps[both.scores[2:] < both.scores[0]]
+                if len(better):
+                    initial[-2 - len(better):-2] = better
             if backward and len(initial) > 3:
                 initial[-2] = forward_pose
             generations = (self.cfg.tracking.backward_generations or None) if backward else None
