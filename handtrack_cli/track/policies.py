@@ -55,6 +55,23 @@ def finger_swaps(pose: np.ndarray, fit: np.ndarray) -> np.ndarray:
     return swaps
 
 
+#: The keypoints of each finger of :data:`~handtrack_cli.pose.FINGERS` (MCP or CMC to tip, formats.md 2).
+FINGER_KEYPOINTS = np.arange(1, 21).reshape(5, 4)
+
+
+def stuck_fingers(keypoints_m: np.ndarray, lifted_m: np.ndarray, min_m: float, ratio: float) -> np.ndarray:
+    """(5,) bool: the fingers whose keypoints (21, 3) lie far from the landmarks lifted by the depth
+    (21, 3, NaN where none): the median distance over the finger's four keypoints at least ``min_m`` metres
+    and ``ratio`` times the median of the other fingers' (one finger wrong while the hand agrees; where
+    the whole hand disagrees, the landmarks are as likely wrong as the pose)."""
+    d = np.linalg.norm(np.asarray(keypoints_m)[FINGER_KEYPOINTS] - np.asarray(lifted_m)[FINGER_KEYPOINTS], axis=2)
+    with np.errstate(all="ignore"):
+        per = np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=1) if np.isfinite(d).any() else np.full(5, np.nan)
+    per = np.where(np.isfinite(per), per, 0.0)
+    others = np.array([np.median(np.delete(per, k)) for k in range(len(per))])  # five fingers
+    return (per >= min_m) & (per >= ratio * others)
+
+
 def seed_swarm(pose: np.ndarray, particles: int, amplitudes: np.ndarray, spread: float,
                rng: np.random.Generator, model=None, predicted: np.ndarray | None = None) -> np.ndarray:
     """S_0 of a frame (particles, 23): ``pose`` first, then disturbed copies (3.5.2), projected.

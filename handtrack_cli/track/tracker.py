@@ -64,6 +64,7 @@ from .policies import (
     reach_blob_end,
     score_jumped,
     seed_swarm,
+    stuck_fingers,
     track_lost,
 )
 from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
@@ -73,6 +74,9 @@ log = logging.getLogger(__name__)
 #: Scores F of the last tracked frames the loss test by a score jump compares against (and a resumed run reads
 #: back from the rows written).
 RECENT_SCORES = 10
+#: landmarks.track_fit_fingers: a finger is swapped for the fit's when its keypoints' median distance to the
+#: lifted landmarks is at least this (metres) and this many times the other fingers' median.
+STUCK_FINGER_M, STUCK_FINGER_RATIO = 0.025, 2.0
 #: poses.h5's timing/<stage> datasets; ``backward``: the frame's second search in a backward pass
 #: (``tracking.backward_frames``), its stages not counted in the others; ``total`` includes it.
 STAGES = ("load", "preprocess", "skin", "isolate", "landmarks", "kinematics", "render", "objective", "optimise",
@@ -444,8 +448,11 @@ class Tracker:
                 fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
                 # landmarks.track_fit_fingers: also the last pose with one finger from the fit (five), each
                 # kept when the depth prefers it too, in place of disturbed copies (before the last two)
-                swaps = finger_swaps(initial[0], fit) if self.cfg.landmarks.track_fit_fingers and len(
-                    initial) >= 3 + 2 * len(FINGER_ANGLES) else np.zeros((0, N_POSE))
+                swaps = np.zeros((0, N_POSE))
+                if self.cfg.landmarks.track_fit_fingers and len(initial) >= 3 + 2 * len(FINGER_ANGLES):
+                    stuck = stuck_fingers(self.model.forward(initial[0]).keypoints[0], flm.points_m,
+                                          STUCK_FINGER_M, STUCK_FINGER_RATIO)
+                    swaps = finger_swaps(initial[0], fit)[stuck]
                 both = self._optimise(np.vstack([initial[:1], fit[None], swaps]), obs, rng, generations=0)
                 if both.scores[1] < both.scores[0]:
                     initial[-1] = fit
