@@ -14,6 +14,7 @@ from handtrack_cli.pose import ANGLES, FINGER_ANGLES, FINGERS, POS, POSE_LOWER, 
 from handtrack_cli.rotations import quaternion_to_matrix
 from handtrack_cli.track import disturbance_amplitudes
 from handtrack_cli.track.policies import (
+    FINGER_KEYPOINTS,
     JOINT_DEPTH_BEHIND_SKIN_M,
     blob_poses,
     cut_forearm,
@@ -22,6 +23,7 @@ from handtrack_cli.track.policies import (
     predict_pose,
     reach_blob_end,
     seed_swarm,
+    stuck_fingers,
     track_lost,
 )
 
@@ -207,3 +209,17 @@ def test_finger_swaps_take_one_finger_each_from_the_fit():
         expected[angles] = fit[angles]
         assert np.array_equal(swaps[k], expected)
     assert sorted(i for a in FINGER_ANGLES for i in range(23)[a]) == list(range(7, 23))  # every angle once
+
+
+def test_stuck_fingers_finds_one_finger_far_from_its_landmarks_while_the_hand_agrees():
+    """A thumb 6 cm behind its lifted landmarks is stuck; the same with every finger off is not (the landmarks
+    may be the wrong ones), nor is a finger whose landmarks were not lifted."""
+    kp = np.random.default_rng(3).normal(0.0, 0.03, (21, 3)) + np.array([0.0, 0.0, 0.5])
+    lifted = kp + 0.003
+    behind = kp.copy()
+    behind[FINGER_KEYPOINTS[0], 2] += 0.06
+    assert stuck_fingers(behind, lifted, 0.025, 2.0).tolist() == [True, False, False, False, False]
+    assert not stuck_fingers(kp + np.array([0.05, 0.0, 0.0]), lifted, 0.025, 2.0).any()
+    hidden = lifted.copy()
+    hidden[FINGER_KEYPOINTS[0]] = np.nan
+    assert not stuck_fingers(behind, hidden, 0.025, 2.0).any()

@@ -65,9 +65,9 @@ def stuck_fingers(keypoints_m: np.ndarray, lifted_m: np.ndarray, min_m: float, r
     and ``ratio`` times the median of the other fingers' (one finger wrong while the hand agrees; where
     the whole hand disagrees, the landmarks are as likely wrong as the pose)."""
     d = np.linalg.norm(np.asarray(keypoints_m)[FINGER_KEYPOINTS] - np.asarray(lifted_m)[FINGER_KEYPOINTS], axis=2)
-    with np.errstate(all="ignore"):
-        per = np.nanmedian(np.where(np.isfinite(d), d, np.nan), axis=1) if np.isfinite(d).any() else np.full(5, np.nan)
-    per = np.where(np.isfinite(per), per, 0.0)
+    per = np.zeros(len(d))  # a finger with no lifted landmark is not stuck
+    lifted = np.isfinite(d).any(axis=1)
+    per[lifted] = np.nanmedian(d[lifted], axis=1)
     others = np.array([np.median(np.delete(per, k)) for k in range(len(per))])  # five fingers
     return (per >= min_m) & (per >= ratio * others)
 
