@@ -302,9 +302,6 @@ class LandmarksConfig:
     track_fit: bool = _doc("on every tracked frame with lifted landmarks, the pose fitted to them (inverse "
                            "kinematics from the previous pose) replaces the swarm's last particle, when the "
                            "depth prefers it to the previous pose", default=True)
-    track_fit_fingers: bool = _doc("with track_fit, a finger stuck far from its lifted landmarks while the hand "
-                                   "agrees gets a particle: the last pose with that finger from the fit, kept when "
-                                   "the depth prefers it", default=False)
     track_fit_iterations: int = _doc("Levenberg-Marquardt steps of that fit and of its robust refit (it starts "
                                      "near its answer; robust suite over PSO seeds 0-2: 9.37 mm at 5, 9.57 at 10)", default=5)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "

@@ -59,8 +59,6 @@ FINGER_MCP = np.array([12, 15, 18, 21])  # MCP flexion
 FINGER_PIP = np.array([13, 16, 19, 22])  # PIP flexion (DIP follows, eq. 3.15)
 THUMB_FE = np.array([THUMB_CMC_FE, THUMB_MCP_FE, THUMB_IP_FE])
 FE_INDICES = np.concatenate([THUMB_FE, FINGER_MCP, FINGER_PIP])  # every flexion angle
-#: The joint angles of each finger of :data:`FINGERS`, in that order.
-FINGER_ANGLES = (slice(7, 11), slice(11, 14), slice(14, 17), slice(17, 20), slice(20, 23))
 
 # --- slots of the keypoint list -------------------------------------------------------------------
 WRIST = 0

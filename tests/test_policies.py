@@ -10,20 +10,17 @@ from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import InitConfig, TrackingConfig
 from handtrack_cli.model import HandModel
 from handtrack_cli.observe import Observation
-from handtrack_cli.pose import ANGLES, FINGER_ANGLES, FINGERS, POS, POSE_LOWER, POSE_UPPER, QUAT, finger_curl, named_pose
+from handtrack_cli.pose import ANGLES, POS, POSE_LOWER, POSE_UPPER, QUAT, finger_curl, named_pose
 from handtrack_cli.rotations import quaternion_to_matrix
 from handtrack_cli.track import disturbance_amplitudes
 from handtrack_cli.track.policies import (
-    FINGER_KEYPOINTS,
     JOINT_DEPTH_BEHIND_SKIN_M,
     blob_poses,
     cut_forearm,
-    finger_swaps,
     forearm_margin,
     predict_pose,
     reach_blob_end,
     seed_swarm,
-    stuck_fingers,
     track_lost,
 )
 
@@ -197,29 +194,3 @@ def test_forearm_cut_does_nothing_when_the_hand_points_at_the_camera():
     keypoints[9, 2] = 0.45  # straight towards the camera
     obs = _observation(mask)
     assert cut_forearm(obs, keypoints, K, margin_m=0.01) is obs
-
-
-def test_finger_swaps_take_one_finger_each_from_the_fit():
-    """Swap k is the pose with finger k's angles (and only those) from the fit, in FINGERS order."""
-    pose, fit = named_pose("open-palm"), named_pose("fist")
-    swaps = finger_swaps(pose, fit)
-    assert swaps.shape == (len(FINGERS), 23)
-    for k, angles in enumerate(FINGER_ANGLES):
-        expected = pose.copy()
-        expected[angles] = fit[angles]
-        assert np.array_equal(swaps[k], expected)
-    assert sorted(i for a in FINGER_ANGLES for i in range(23)[a]) == list(range(7, 23))  # every angle once
-
-
-def test_stuck_fingers_finds_one_finger_far_from_its_landmarks_while_the_hand_agrees():
-    """A thumb 6 cm behind its lifted landmarks is stuck; the same with every finger off is not (the landmarks
-    may be the wrong ones), nor is a finger whose landmarks were not lifted."""
-    kp = np.random.default_rng(3).normal(0.0, 0.03, (21, 3)) + np.array([0.0, 0.0, 0.5])
-    lifted = kp + 0.003
-    behind = kp.copy()
-    behind[FINGER_KEYPOINTS[0], 2] += 0.06
-    assert stuck_fingers(behind, lifted, 0.025, 2.0).tolist() == [True, False, False, False, False]
-    assert not stuck_fingers(kp + np.array([0.05, 0.0, 0.0]), lifted, 0.025, 2.0).any()
-    hidden = lifted.copy()
-    hidden[FINGER_KEYPOINTS[0]] = np.nan
-    assert not stuck_fingers(behind, hidden, 0.025, 2.0).any()

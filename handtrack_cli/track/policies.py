@@ -19,7 +19,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import TrackingConfig
 from ..observe import Observation
-from ..pose import FINGER_ANGLES, MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
+from ..pose import MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
 from ..rotations import quat_from_axis_angle, quat_multiply, quaternion_to_matrix
 from .pso import disturbed_copies
 
@@ -43,33 +43,6 @@ def predict_pose(previous: np.ndarray, before: np.ndarray, model=None) -> np.nda
     if np.dot(prev[QUAT], before[QUAT]) < 0:
         before[QUAT] = -before[QUAT]
     return project_to_pose_space(2.0 * prev - before, model)
-
-
-def finger_swaps(pose: np.ndarray, fit: np.ndarray) -> np.ndarray:
-    """(5, 23) copies of ``pose`` (23,), the k-th with the angles of finger k (:data:`~handtrack_cli.pose.FINGERS`
-    order) taken from ``fit`` (23,): the landmarks' answer one finger at a time, so that one finger stuck in
-    a wrong place (a thumb behind the fist) can move back alone while the rest of the hand stays as it was."""
-    swaps = np.repeat(np.asarray(pose, dtype=np.float64)[None], len(FINGER_ANGLES), axis=0)
-    for k, angles in enumerate(FINGER_ANGLES):  # five fingers
-        swaps[k, angles] = fit[angles]
-    return swaps
-
-
-#: The keypoints of each finger of :data:`~handtrack_cli.pose.FINGERS` (MCP or CMC to tip, formats.md 2).
-FINGER_KEYPOINTS = np.arange(1, 21).reshape(5, 4)
-
-
-def stuck_fingers(keypoints_m: np.ndarray, lifted_m: np.ndarray, min_m: float, ratio: float) -> np.ndarray:
-    """(5,) bool: the fingers whose keypoints (21, 3) lie far from the landmarks lifted by the depth
-    (21, 3, NaN where none): the median distance over the finger's four keypoints at least ``min_m`` metres
-    and ``ratio`` times the median of the other fingers' (one finger wrong while the hand agrees; where
-    the whole hand disagrees, the landmarks are as likely wrong as the pose)."""
-    d = np.linalg.norm(np.asarray(keypoints_m)[FINGER_KEYPOINTS] - np.asarray(lifted_m)[FINGER_KEYPOINTS], axis=2)
-    per = np.zeros(len(d))  # a finger with no lifted landmark is not stuck
-    lifted = np.isfinite(d).any(axis=1)
-    per[lifted] = np.nanmedian(d[lifted], axis=1)
-    others = np.array([np.median(np.delete(per, k)) for k in range(len(per))])  # five fingers
-    return (per >= min_m) & (per >= ratio * others)
 
 
 def seed_swarm(pose: np.ndarray, particles: int, amplitudes: np.ndarray, spread: float,

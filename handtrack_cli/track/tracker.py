@@ -48,7 +48,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import FINGER_ANGLES, MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
+from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..timing import StageTimer
@@ -57,14 +57,12 @@ from .policies import (
     blob_poses,
     cut_forearm,
     far_from_landmarks,
-    finger_swaps,
     forearm_margin,
     orientation_poses,
     predict_pose,
     reach_blob_end,
     score_jumped,
     seed_swarm,
-    stuck_fingers,
     track_lost,
 )
 from .pso import PSO, Swarm, disturbance_amplitudes, disturbed_copies
@@ -74,9 +72,6 @@ log = logging.getLogger(__name__)
 #: Scores F of the last tracked frames the loss test by a score jump compares against (and a resumed run reads
 #: back from the rows written).
 RECENT_SCORES = 10
-#: landmarks.track_fit_fingers: a finger is swapped for the fit's when its keypoints' median distance to the
-#: lifted landmarks is at least this (metres) and this many times the other fingers' median.
-STUCK_FINGER_M, STUCK_FINGER_RATIO = 0.025, 2.0
 #: poses.h5's timing/<stage> datasets; ``backward``: the frame's second search in a backward pass
 #: (``tracking.backward_frames``), its stages not counted in the others; ``total`` includes it.
 STAGES = ("load", "preprocess", "skin", "isolate", "landmarks", "kinematics", "render", "objective", "optimise",
@@ -446,19 +441,9 @@ class Tracker:
                 # the depth prefers it to the last pose (F without E_lm): confident but wrong landmarks (a
                 # ball read as the thumb) must not carry the swarm off the hand
                 fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
-                # landmarks.track_fit_fingers: also the last pose with one finger from the fit (five), each
-                # kept when the depth prefers it too, in place of disturbed copies (before the last two)
-                swaps = np.zeros((0, N_POSE))
-                if self.cfg.landmarks.track_fit_fingers and len(initial) >= 3 + 2 * len(FINGER_ANGLES):
-                    stuck = stuck_fingers(self.model.forward(initial[0]).keypoints[0], flm.points_m,
-                                          STUCK_FINGER_M, STUCK_FINGER_RATIO)
-                    swaps = finger_swaps(initial[0], fit)[stuck]
-                both = self._optimise(np.vstack([initial[:1], fit[None], swaps]), obs, rng, generations=0)
+                both = self._optimise(np.vstack([initial[:1], fit[None]]), obs, rng, generations=0)
                 if both.scores[1] < both.scores[0]:
                     initial[-1] = fit
-                better = swaps[both.scores[2:] < both.scores[0]]
-                if len(better):
-                    initial[-2 - len(better):-2] = better
             if backward and len(initial) > 3:
                 initial[-2] = forward_pose
             generations = (self.cfg.tracking.backward_generations or None) if backward else None
