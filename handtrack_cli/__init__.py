@@ -10,4 +10,4 @@ report), ``batch`` (many sessions, Dask), ``bench``; shared cores ``pose``,
 ``rotations``, ``camera``, ``config``. See docs/architecture.md.
 """
 
-__version__ = "0.8.0"
+__version__ = "0.8.1"
