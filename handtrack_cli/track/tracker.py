@@ -782,8 +782,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     results: list[FrameResult] = []
     order = list(frames)
     # tracking.backward_frames: the rows from a (re-)initialisation on are held back (with what was seen of
-    # their frames) until that many more frames are tracked, then searched again backwards and written (an interrupted run loses
-    # the held rows: --resume tracks them again, as an uninterrupted run would)
+    # their frames) until that many more frames are tracked, then searched again backwards and written (an
+    # interrupted run loses the held rows: --resume tracks them again, as an uninterrupted run would)
     held: list[tuple[Sighting, FrameResult, Observation | None]] = []
     window = cfg.tracking.backward_frames
 
