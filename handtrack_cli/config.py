@@ -246,7 +246,7 @@ class TrackingConfig:
                                      default=0.005)
     backward_frames: int = _doc("offline start-up: from each (re-)initialisation, this many frames are tracked "
                                 "again backwards from the next frame's pose, their forward pose a particle of "
-                                "each search; 0 = forward only (before 0.8.0)", default=25)
+                                "each search; 0 = forward only (before 0.8.0; 25 in 0.8.0)", default=35)
     backward_generations: int = _doc("PSO generations of each backward search (it starts from the next frame's "
                                      "pose, as a tracked frame does); 0 = pso.generations", default=0)
 

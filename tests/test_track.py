@@ -49,7 +49,7 @@ def full(session) -> Path:
 
 @pytest.fixture(scope="module")
 def short_window(session) -> Path:
-    """A configuration whose backward pass covers 2 frames (the default's 25 would hold back all 6 rows)."""
+    """A configuration whose backward pass covers 2 frames (the default's 35 would hold back all 6 rows)."""
     path = session.parent / "window2.toml"
     path.write_text("[tracking]\nbackward_frames = 2\n")
     return path
