@@ -98,3 +98,22 @@ def test_resumable_rows_go_back_to_an_exact_state(status, changed, kept):
     """A resumed run keeps the rows up to the last one whose history (the last 10 tracked rows) no backward
     pass changed, and tracks the rest again from that pass's start."""
     assert resumable_rows(_poses(status, changed)) == kept
+
+
+def test_backward_generations_reach_the_backward_search():
+    """The same sightings searched backwards with 1 generation instead of pso.generations give other rows, and
+    the forward pass's state is as it was after either."""
+    cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.backward_frames": 0})
+    s = Session(EXAMPLE)
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        rows, sightings = [], []
+        for i in range(4):
+            rows.append(tracker.track(s.read(i)))
+            sightings.append(tracker.last_sighting)
+        anchor = tracker.track(s.read(4)).pose
+        previous = tracker.previous.copy()
+        full = tracker.track_backward(sightings, rows, anchor)
+        tracker.cfg = cfg.override({"tracking.backward_generations": 1})
+        short = tracker.track_backward(sightings, rows, anchor)
+        assert np.array_equal(tracker.previous, previous)
+    assert any(not np.array_equal(a.pose, b.pose) for (a, _), (b, _) in zip(full, short))

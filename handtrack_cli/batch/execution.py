@@ -146,7 +146,7 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                              task.session)
     frames = list(range(task.tracked_from, task.end))
     skin_model = SkinModel.from_config(cfg.skin)
-    resume, state, already, learned, keep = False, (None, None), 0, None, None
+    resume, state, already, learned = False, (None, None), 0, None
     if part.exists():
         try:
             done = read_poses(part)
@@ -156,7 +156,7 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
             plan = plan_resume(done)  # rows a backward pass changed: from its start again
             if plan.last_frame is not None:
                 frames = [i for i in frames if i > plan.last_frame]
-            resume, state, already, learned, keep = True, plan.state, plan.keep, plan.learned, plan.keep
+            resume, state, already, learned = True, plan.state, plan.keep, plan.learned
         except (FormatError, OSError, KeyError, ValueError, RuntimeError):
             part.unlink()  # a file a killed worker left unreadable: track the task afresh
     tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
@@ -168,7 +168,7 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                  **tracker.hand_attributes(),
                  "batch_task": json.dumps({"name": task.name, "chunk": task.chunk, "tracked_from": task.tracked_from,
                                            "first": task.first, "end": task.end})}
-        writer = PosesWriter(part, STAGES, attrs, resume=resume, keep_rows=keep)
+        writer = PosesWriter(part, STAGES, attrs, resume=resume, keep_rows=already)
         rows, stopped = len(writer), False
 
         def counted(frames_):

@@ -91,13 +91,8 @@ class AdaptiveSkin:
         self.updates, self._m1, self._m2, self.model, self._adapted_once = 0, None, None, self.prior, False
 
     def state(self) -> tuple:
-        """What the frames seen so far taught it (for :meth:`restore`: a second look at frames that must
-        not teach it again)."""
+        """What the frames seen so far taught it: (updates, first and second moments, model, adapted once)."""
         return self.updates, self._m1, self._m2, self.model, self._adapted_once
-
-    def restore(self, state: tuple) -> None:
-        """Back to a :meth:`state`."""
-        self.updates, self._m1, self._m2, self.model, self._adapted_once = state
 
     def update(self, rgb: np.ndarray, hand_mask: np.ndarray) -> bool:
         """Adapt to the colours of ``rgb`` under ``hand_mask``; returns whether the model changed."""

@@ -355,7 +355,7 @@ class Tracker:
         frame before its search is left in ``last_sighting`` (None: no hand found)."""
         t_start = time.perf_counter()
         self.evaluator.clock.reset()
-        prev_kp = None if self.previous is None else self.model.forward(self.previous).keypoints[0]
+        prev_kp = self._previous_keypoints()
         obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp))
         timing = {"load": load_s, **obs.timing}
         self.last_observation = self.last_sighting = None
@@ -375,8 +375,10 @@ class Tracker:
             flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self._hand_length_m(), hint)
             if flm is not None and flm.found:
                 self._learn_hand(flm, frame.index)
+                if self.hand_changed:
+                    prev_kp = self._previous_keypoints()
         self.last_sighting = Sighting(frame.index, obs, flm, frame.rgb is not None)
-        return self._search(self.last_sighting, timing, t_start)
+        return self._search(self.last_sighting, prev_kp, timing, t_start)
 
     def track_backward(self, sightings: list[Sighting], forward: list[FrameResult], anchor: np.ndarray
                        ) -> list[tuple[FrameResult, Observation | None]]:
@@ -401,7 +403,7 @@ class Tracker:
                 self.evaluator.clock.reset()
                 if self.landmarks is not None:
                     self.landmarks.clock.reset()
-                back = self._search(sight, {}, t_start, forward_pose=row.pose)
+                back = self._search(sight, self._previous_keypoints(), {}, t_start, forward_pose=row.pose)
                 spent = back.timing["total"]
                 timing = {**row.timing, "backward": spent, "total": row.timing.get("total", 0.0) + spent}
                 if np.isfinite(back.pose).all():
@@ -416,15 +418,19 @@ class Tracker:
                 self.landmarks.previous_uv = saved[5]
         return out[::-1]
 
-    def _search(self, sight: Sighting, timing: dict, t_start: float,
+    def _previous_keypoints(self) -> np.ndarray | None:
+        """(21, 3) the previous pose's keypoints with the current model, metres, or None."""
+        return None if self.previous is None else self.model.forward(self.previous).keypoints[0]
+
+    def _search(self, sight: Sighting, prev_kp: np.ndarray | None, timing: dict, t_start: float,
                 forward_pose: np.ndarray | None = None) -> FrameResult:
-        """The swarm's search of one frame from what was seen of it (``timing``: its stage times so far,
-        ``t_start`` when the frame began); ``forward_pose`` (23,): a backward pass (:meth:`track_backward`),
-        with that pose in the swarm and no learning of the hand."""
+        """The swarm's search of one frame from what was seen of it; ``prev_kp`` the previous pose's
+        keypoints (:meth:`_previous_keypoints`), ``timing`` the frame's stage times so far, ``t_start``
+        when the frame began; ``forward_pose`` (23,): a backward pass (:meth:`track_backward`), with that
+        pose in the swarm and no learning of the hand."""
         backward = forward_pose is not None
         ev = self.evaluator
         obs, flm = sight.observation, sight.landmarks
-        prev_kp = None if self.previous is None else self.model.forward(self.previous).keypoints[0]
         if prev_kp is not None and self.cfg.tracking.forearm_cut:
             obs = cut_forearm(obs, prev_kp, self.intrinsics, self._forearm_margin(sight.colour))
         self.last_observation = obs
