@@ -158,10 +158,8 @@ def test_save_swarm_stores_the_last_generation_best_first(session, full_window2,
 
 # --- interrupt and resume -----------------------------------------------------------------------------
 
-def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, full_window2, short_window, tmp_path):
-    full = full_window2
-    out = tmp_path / "part.h5"
-    cmd, kw = cli_subprocess("track", session, "-o", out, "--workers", "1", "--config", short_window)
+def _interrupt_after_first_rows(cmd, kw, out: Path) -> tuple[int, str]:
+    """Run ``cmd``, send SIGINT once ``out`` has a row; the return code and stderr."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
     try:
         deadline = time.monotonic() + 120
@@ -177,8 +175,19 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
     finally:
         if proc.poll() is None:
             proc.kill()
-    err = err.decode().strip()
-    assert proc.returncode == 130, err
+    return proc.returncode, err.decode().strip()
+
+
+def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, full_window2, short_window, tmp_path):
+    full = full_window2
+    out = tmp_path / "part.h5"
+    cmd, kw = cli_subprocess("track", session, "-o", out, "--workers", "1", "--config", short_window)
+    for _ in range(3):  # the run may finish its last frames before the signal lands: then interrupt it again
+        out.unlink(missing_ok=True)
+        returncode, err = _interrupt_after_first_rows(cmd, kw, out)
+        if not (returncode == 0 and len(read_poses(out)) == FRAMES):
+            break
+    assert returncode == 130, err
     assert "\n" not in err and "Traceback" not in err, err  # one line naming the file
     assert str(out) in err and "interrupted" in err and "--resume" in err, err
     check_format("poses", out)
