@@ -186,11 +186,48 @@ def test_forearm_margin_moves_from_the_open_hand_to_the_fist_with_the_curl():
     assert forearm_margin(float(finger_curl(named_pose("fist"))), -0.01, 0.005) > 0.004  # a fist: beyond the wrist
 
 
-def test_forearm_cut_does_nothing_when_the_hand_points_at_the_camera():
-    """With the wrist -> MCP axis shorter than 10 pixels in the image, nothing is cut."""
-    mask = np.ones((120, 160), bool)
+def _forearm_observation(h=100, w=80):
+    mask = np.ones((h, w), bool)
+    mask[:, :5] = False
+    depth = np.where(mask, 600.0, 0.0).astype(np.float32)
+    return Observation(skin=np.where(mask, 255, 0).astype(np.uint8), mask=mask, depth_mm=depth, hand_found=True)
+
+
+def test_forearm_cut_removes_the_pixels_beyond_the_wrist_along_either_axis():
+    """Beyond the wrist by the margin along wrist -> middle MCP (pointing up, then right), S_O and D_O go and
+    the rest is kept; the input is not changed."""
+    intr = Intrinsics(fx=500.0, fy=500.0, cx=40.0, cy=50.0)
+    # wrist at pixel (40, 60), middle MCP at (40, 30): the hand points up, the forearm lies below
     keypoints = np.zeros((21, 3))
     keypoints[:, 2] = 0.5
-    keypoints[9, 2] = 0.45  # straight towards the camera
-    obs = _observation(mask)
-    assert cut_forearm(obs, keypoints, K, margin_m=0.01) is obs
+    keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(60.0), np.array(0.5))[:2]
+    keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(30.0), np.array(0.5))[:2]
+    assert np.allclose(intr.project(keypoints[[0, 9]]), [[40, 60], [40, 30]])
+    obs = _forearm_observation()
+    # margin 1 cm at 0.5 m = 10 pixels: rows v <= 70 stay, v > 70 (the forearm) go
+    cut = cut_forearm(obs, keypoints, intr, 0.01)
+    assert np.array_equal(cut.mask[:71], obs.mask[:71]) and not cut.mask[71:].any()
+    assert np.array_equal(cut.depth_mm[:71], obs.depth_mm[:71]) and not cut.depth_mm[71:].any()
+    assert cut.skin is obs.skin and cut.hand_found
+    assert obs.mask[71:, 5:].all() and obs.depth_mm[71:, 5:].all()  # the input is not changed
+    # the same hand pointing right (MCP at (70, 60)): the columns u < 30 are beyond its wrist
+    keypoints[9, :2] = intr.backproject(np.array(70.0), np.array(60.0), np.array(0.5))[:2]
+    cut = cut_forearm(obs, keypoints, intr, 0.01)
+    assert np.array_equal(cut.mask[:, 30:], obs.mask[:, 30:]) and not cut.mask[:, :30].any()
+
+
+def test_forearm_cut_leaves_the_observation_when_it_cannot_tell():
+    """A hand pointing at the camera, or a cut that would leave no skin, gives the observation back."""
+    intr = Intrinsics(fx=500.0, fy=500.0, cx=40.0, cy=50.0)
+    obs = _forearm_observation()
+    keypoints = np.zeros((21, 3))
+    keypoints[:, 2] = 0.5
+    keypoints[9, 2] = 0.6  # the hand points at the camera: wrist and MCP project onto one pixel
+    keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(60.0), np.array(0.5))[:2]
+    keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(64.0), np.array(0.6))[:2]
+    assert cut_forearm(obs, keypoints, intr, 0.01) is obs
+    # a wrist above the whole blob with the hand pointing up would leave no skin: keep all
+    keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(-40.0), np.array(0.5))[:2]
+    keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(-70.0), np.array(0.5))[:2]
+    keypoints[9, 2] = 0.5
+    assert cut_forearm(obs, keypoints, intr, 0.01) is obs

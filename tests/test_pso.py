@@ -9,10 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import ConfigError, InitConfig, PSOConfig, from_dict
 from handtrack_cli.model import HandModel
-from handtrack_cli.observe import Observation
 from handtrack_cli.pose import (
     ANGLES,
     POSE_LOWER,
@@ -24,7 +22,6 @@ from handtrack_cli.track import (
     PSO,
     Swarm,
     constriction,
-    cut_forearm,
     disturbance_amplitudes,
     disturbed_copies,
 )
@@ -306,49 +303,3 @@ def test_disturbed_copies_stay_within_the_amplitudes_times_0_3():
     s = twin.uniform(0.0, 0.3, size=(20000, 1))
     assert np.array_equal(copies, pose + s * amp * twin.uniform(-1.0, 1.0, size=(20000, 23)))
     assert np.array_equal(disturbed_copies(pose, 5, amp, 0.0, np.random.default_rng(1)), np.tile(pose, (5, 1)))
-
-
-# --- cut_forearm --------------------------------------------------------------------------------------
-
-def forearm_observation(h=100, w=80):
-    mask = np.ones((h, w), bool)
-    mask[:, :5] = False
-    depth = np.where(mask, 600.0, 0.0).astype(np.float32)
-    return Observation(skin=np.where(mask, 255, 0).astype(np.uint8), mask=mask, depth_mm=depth, hand_found=True)
-
-
-def test_cut_forearm_removes_the_pixels_beyond_the_wrist_only():
-    intr = Intrinsics(fx=500.0, fy=500.0, cx=40.0, cy=50.0)
-    # wrist at pixel (40, 60), middle MCP at (40, 30): the hand points up, the forearm lies below
-    keypoints = np.zeros((21, 3))
-    keypoints[:, 2] = 0.5
-    keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(60.0), np.array(0.5))[:2]
-    keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(30.0), np.array(0.5))[:2]
-    assert np.allclose(intr.project(keypoints[[0, 9]]), [[40, 60], [40, 30]])
-    obs = forearm_observation()
-    # margin 1 cm at 0.5 m = 10 pixels: rows v <= 70 stay, v > 70 (the forearm) go
-    cut = cut_forearm(obs, keypoints, intr, 0.01)
-    assert np.array_equal(cut.mask[:71], obs.mask[:71]) and not cut.mask[71:].any()
-    assert np.array_equal(cut.depth_mm[:71], obs.depth_mm[:71]) and not cut.depth_mm[71:].any()
-    assert cut.skin is obs.skin and cut.hand_found
-    assert obs.mask[71:, 5:].all() and obs.depth_mm[71:, 5:].all()  # the input is not changed
-    # the same hand pointing right (MCP at (70, 60)): the columns u < 30 are beyond its wrist
-    keypoints[9, :2] = intr.backproject(np.array(70.0), np.array(60.0), np.array(0.5))[:2]
-    cut = cut_forearm(obs, keypoints, intr, 0.01)
-    assert np.array_equal(cut.mask[:, 30:], obs.mask[:, 30:]) and not cut.mask[:, :30].any()
-
-
-def test_cut_forearm_leaves_the_observation_when_it_cannot_tell():
-    intr = Intrinsics(fx=500.0, fy=500.0, cx=40.0, cy=50.0)
-    obs = forearm_observation()
-    keypoints = np.zeros((21, 3))
-    keypoints[:, 2] = 0.5
-    keypoints[9, 2] = 0.6  # the hand points at the camera: wrist and MCP project onto one pixel
-    keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(60.0), np.array(0.5))[:2]
-    keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(64.0), np.array(0.6))[:2]
-    assert cut_forearm(obs, keypoints, intr, 0.01) is obs
-    # a wrist above the whole blob with the hand pointing up would leave no skin: keep all
-    keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(-40.0), np.array(0.5))[:2]
-    keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(-70.0), np.array(0.5))[:2]
-    keypoints[9, 2] = 0.5
-    assert cut_forearm(obs, keypoints, intr, 0.01) is obs
