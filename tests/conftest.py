@@ -3,6 +3,10 @@ small real sessions on disk."""
 
 from __future__ import annotations
 
+import handtrack_cli  # noqa: F401  (before numpy: it sets numpy's BLAS threads as the CLI runs them)
+
+# isort: split
+
 import contextlib
 import io
 import logging
