@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -27,6 +28,16 @@ def test_every_subcommand_has_help(capsys):
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "handtrack_cli.cli", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and __version__ in r.stdout
+
+
+def test_importing_handtrack_first_puts_numpys_blas_on_one_thread_unless_the_environment_says():
+    """A process that imports handtrack before numpy has its BLAS thread variables at 1; one set by the user stays."""
+    code = "import handtrack_cli, os; print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])"
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")}
+    run = lambda extra: subprocess.run([sys.executable, "-c", code], env={**env, **extra}, capture_output=True,  # noqa: E731
+                                       text=True, check=True).stdout.split()
+    assert run({}) == ["1", "1"]
+    assert run({"OPENBLAS_NUM_THREADS": "3"}) == ["3", "1"]
 
 
 def test_unknown_command_is_a_usage_error(capsys):
