@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from handtrack_cli import __version__
+from handtrack_cli import BLAS_THREAD_VARIABLES, __version__
 from handtrack_cli.cli import cli, main
 
 
@@ -32,12 +32,15 @@ def test_console_script_runs():
 
 def test_importing_handtrack_first_puts_numpys_blas_on_one_thread_unless_the_environment_says():
     """A process that imports handtrack before numpy has its BLAS thread variables at 1; one set by the user stays."""
-    code = "import handtrack_cli, os; print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])"
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")}
-    run = lambda extra: subprocess.run([sys.executable, "-c", code], env={**env, **extra}, capture_output=True,  # noqa: E731
-                                       text=True, check=True).stdout.split()
-    assert run({}) == ["1", "1"]
-    assert run({"OPENBLAS_NUM_THREADS": "3"}) == ["3", "1"]
+    code = "import handtrack_cli, os; print(*(os.environ[k] for k in handtrack_cli.BLAS_THREAD_VARIABLES))"
+    bare = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARIABLES}
+
+    def variables(**extra):
+        return subprocess.run([sys.executable, "-c", code], env={**bare, **extra}, capture_output=True, text=True,
+                              check=True).stdout.split()
+
+    assert variables() == ["1", "1", "1"]
+    assert variables(OPENBLAS_NUM_THREADS="3") == ["3", "1", "1"]
 
 
 def test_unknown_command_is_a_usage_error(capsys):
