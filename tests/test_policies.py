@@ -222,7 +222,7 @@ def test_forearm_cut_leaves_the_observation_when_it_cannot_tell():
     obs = _forearm_observation()
     keypoints = np.zeros((21, 3))
     keypoints[:, 2] = 0.5
-    keypoints[9, 2] = 0.6  # the hand points at the camera: wrist and MCP project onto one pixel
+    keypoints[9, 2] = 0.6  # the hand points at the camera: wrist and MCP project 4 pixels apart (< 10)
     keypoints[0, :2] = intr.backproject(np.array(40.0), np.array(60.0), np.array(0.5))[:2]
     keypoints[9, :2] = intr.backproject(np.array(40.0), np.array(64.0), np.array(0.6))[:2]
     assert cut_forearm(obs, keypoints, intr, 0.01) is obs
