@@ -189,8 +189,7 @@ def test_forearm_margin_moves_from_the_open_hand_to_the_fist_with_the_curl():
 def _forearm_observation(h=100, w=80):
     mask = np.ones((h, w), bool)
     mask[:, :5] = False
-    depth = np.where(mask, 600.0, 0.0).astype(np.float32)
-    return Observation(skin=np.where(mask, 255, 0).astype(np.uint8), mask=mask, depth_mm=depth, hand_found=True)
+    return _observation(mask)
 
 
 def test_forearm_cut_removes_the_pixels_beyond_the_wrist_along_either_axis():
