@@ -89,6 +89,31 @@ def test_resume_refuses_another_session(tmp_path):
         PosesWriter(p, STAGES, {**ATTRS, "session": "other"}, resume=True)
 
 
+def test_landmark_datasets_round_trip_and_resume(tmp_path):
+    """landmarks/uv and landmarks/presence hold each row's landmarks (NaN where none), pass the contract and
+    are carried on by a resumed writer."""
+    p = tmp_path / "poses.h5"
+    uv = np.arange(42, dtype=np.float32).reshape(21, 2)
+    with PosesWriter(p, STAGES, ATTRS, landmarks=True) as w:
+        w.append(PoseRow(**{**vars(row(0)), "landmarks_uv": uv, "landmarks_presence": 0.9}))
+        w.append(row(1))  # the network did not run
+    with PosesWriter(p, STAGES, ATTRS, resume=True) as w:
+        w.append(PoseRow(**{**vars(row(2)), "landmarks_uv": uv + 1, "landmarks_presence": 0.5}))
+    check_format("poses", p)
+    got = read_poses(p)
+    assert np.array_equal(got.landmarks_uv[0], uv) and np.isnan(got.landmarks_uv[1]).all()
+    assert np.array_equal(got.landmarks_uv[2], uv + 1)
+    assert np.allclose(got.landmarks_presence, [0.9, np.nan, 0.5], equal_nan=True)
+    assert got.head(1).landmarks_uv.shape == (1, 21, 2)
+
+
+def test_a_file_without_landmark_datasets_reads_none(tmp_path):
+    p = tmp_path / "poses.h5"
+    with PosesWriter(p, STAGES, ATTRS) as w:
+        w.append(row(0))
+    assert read_poses(p).landmarks_uv is None and read_poses(p).landmarks_presence is None
+
+
 def test_swarm_datasets(tmp_path):
     p = tmp_path / "poses.h5"
     with PosesWriter(p, STAGES, ATTRS, swarm_particles=4) as w:

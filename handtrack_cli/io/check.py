@@ -35,7 +35,15 @@ import numpy as np
 from ..errors import HandtrackError, check_format_header, read_user_file
 from ..pose import KEYPOINT_NAMES, N_KEYPOINTS, N_POSE, POSE_NAMES
 from .hdf5 import _open_h5, _str
-from .poses import _ROW_DATASETS, POSES_FORMAT, STATUS_NAMES, STATUS_REINITIALISED, STATUS_TRACKED, read_poses
+from .poses import (
+    _LANDMARK_DATASETS,
+    _ROW_DATASETS,
+    POSES_FORMAT,
+    STATUS_NAMES,
+    STATUS_REINITIALISED,
+    STATUS_TRACKED,
+    read_poses,
+)
 from .session import _FRAME_RE, FORMAT, REQUIRED_KEYS, VERSION, Session, read_image
 from .truth import TRUTH_FORMAT, read_ground_truth
 
@@ -367,7 +375,8 @@ def check_poses(path: str | Path) -> list[str]:
     extended last: the others, timing included, may hold N + 1 rows after a
     writer was killed mid-row); ``timing/<stage>``; the optional
     ``swarm/hypotheses`` (N, P, 23) and ``swarm/scores`` (N, P) of ``track
-    --save-swarm``; the attributes; on the first N rows: ``frame_index``
+    --save-swarm``; the optional ``landmarks/uv`` (N, 21, 2) and
+    ``landmarks/presence`` (N,); the attributes; on the first N rows: ``frame_index``
     non-negative and strictly increasing, ``status`` one of 0-3, and a
     finite unit quaternion on tracked and re-initialised rows.
     """
@@ -400,6 +409,11 @@ def _poses_rules(f: h5py.File, path: Path, problems: list[str]) -> None:
         elif h is not None and _check_rows(h, "swarm/hypotheses", "f", h.shape[1:], n, True, path, problems) \
                 and s is not None:
             _check_rows(s, "swarm/scores", "f", (h.shape[1],), n, True, path, problems)
+    if "landmarks" in f:  # optional: the landmark network's answer of each row (the tracker with landmarks)
+        for name, (_, tail) in _LANDMARK_DATASETS.items():
+            d = _dataset(f, name, path, problems)
+            if d is not None:
+                _check_rows(d, name, "f", tail, n, True, path, problems)
     for key in POSES_ATTRIBUTES:
         if key not in f.attrs:
             problems.append(f"{path}: missing attribute {key!r}")

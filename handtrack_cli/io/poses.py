@@ -38,6 +38,13 @@ _ROW_DATASETS = {
     "status": (np.uint8, ()),
 }
 
+#: Optional per-row datasets of the landmark network's answer (written when the tracker runs it): the 21
+#: landmarks in image pixels and the presence score, NaN where the network did not run on the frame.
+_LANDMARK_DATASETS = {
+    "landmarks/uv": (np.float32, (21, 2)),
+    "landmarks/presence": (np.float32, ()),
+}
+
 
 @dataclass
 class PoseRow:
@@ -52,6 +59,8 @@ class PoseRow:
     timing: dict[str, float] = field(default_factory=dict)  # seconds per stage
     swarm_hypotheses: np.ndarray | None = None  # (P, 23) last generation (``track --save-swarm``)
     swarm_scores: np.ndarray | None = None  # (P,) their scores F
+    landmarks_uv: np.ndarray | None = None  # (21, 2) the network's landmarks, pixels (None: it did not run)
+    landmarks_presence: float = float("nan")  # their presence score
 
 
 class PosesWriter:
@@ -63,16 +72,19 @@ class PosesWriter:
     the name lists, ``software_version`` and ``created`` are added here.
     With ``swarm_particles`` P, each row also stores the last generation's
     hypotheses in ``swarm/hypotheses`` (N, P, 23) and ``swarm/scores`` (N, P).
-    With ``resume=True`` an existing file is opened and extended; its rows are
+    With ``landmarks``, each row also stores the landmark network's answer in
+    ``landmarks/uv`` (N, 21, 2) pixels and ``landmarks/presence`` (N,), NaN
+    where it did not run. With ``resume=True`` an existing file is opened and extended; its rows are
     available as :attr:`done` (set of frame indices); with ``keep_rows`` only
     its first that many rows are kept (the rest are tracked again).
     """
 
     def __init__(self, path: str | Path, stages: Iterable[str], attrs: dict[str, str], resume: bool = False,
-                 swarm_particles: int | None = None, keep_rows: int | None = None):
+                 swarm_particles: int | None = None, keep_rows: int | None = None, landmarks: bool = False):
         self.path = Path(path)
         self.stages = tuple(stages)
         self.swarm_particles = swarm_particles
+        self.landmarks = landmarks
         if resume and self.path.exists():
             self._open_existing(attrs, keep_rows)
         else:
@@ -92,6 +104,9 @@ class PosesWriter:
             f.create_dataset("swarm/hypotheses", shape=(0, p, 23), maxshape=(None, p, 23), dtype=np.float32,
                              chunks=(1, p, 23))
             f.create_dataset("swarm/scores", shape=(0, p), maxshape=(None, p), dtype=np.float32, chunks=(1, p))
+        if self.landmarks:
+            for name, (dtype, tail) in _LANDMARK_DATASETS.items():
+                f.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype, chunks=(64, *tail))
         f.attrs["format"] = POSES_FORMAT
         f.attrs["version"] = 1
         f.attrs["pose_names"] = list(POSE_NAMES)
@@ -125,6 +140,7 @@ class PosesWriter:
             raise FormatError("cannot resume with --save-swarm: the file has no swarm datasets", self.path)
         if "swarm/hypotheses" in f:
             self.swarm_particles = f["swarm/hypotheses"].shape[1]
+        self.landmarks = all(name in f for name in _LANDMARK_DATASETS)
         rows = f["frame_index"].shape[0] if keep_rows is None else min(keep_rows, f["frame_index"].shape[0])
         f["frame_index"].resize(rows, axis=0)  # first: frame_index's length counts the complete rows
         f.visititems(lambda name, d: d.resize(rows, axis=0) if isinstance(d, h5py.Dataset) else None)
@@ -151,6 +167,10 @@ class PosesWriter:
             values["swarm/hypotheses"] = (np.full((p, 23), np.nan, np.float32) if row.swarm_hypotheses is None
                                           else row.swarm_hypotheses)
             values["swarm/scores"] = np.full(p, np.nan, np.float32) if row.swarm_scores is None else row.swarm_scores
+        if self.landmarks:
+            values["landmarks/uv"] = np.full((21, 2), np.nan, np.float32) if row.landmarks_uv is None \
+                else row.landmarks_uv
+            values["landmarks/presence"] = row.landmarks_presence
         values["frame_index"] = row.frame_index  # last: frame_index's length counts the complete rows
         for name, value in values.items():
             d = self.file[name]
@@ -191,6 +211,8 @@ class Poses:
     attrs: dict[str, object]
     swarm_hypotheses: np.ndarray | None = None  # (N, P, 23) when written with --save-swarm
     swarm_scores: np.ndarray | None = None  # (N, P)
+    landmarks_uv: np.ndarray | None = None  # (N, 21, 2) pixels, when the tracker ran the landmark network
+    landmarks_presence: np.ndarray | None = None  # (N,)
 
     def __len__(self) -> int:
         return len(self.frame_index)
@@ -204,7 +226,8 @@ class Poses:
         cut = lambda a: None if a is None else a[:n]  # noqa: E731
         return Poses(self.frame_index[:n], self.poses[:n], self.keypoints[:n], self.score[:n], self.energy[:n],
                      self.status[:n], {k: v[:n] for k, v in self.timing.items()}, self.attrs,
-                     cut(self.swarm_hypotheses), cut(self.swarm_scores))
+                     cut(self.swarm_hypotheses), cut(self.swarm_scores), cut(self.landmarks_uv),
+                     cut(self.landmarks_presence))
 
 
 def count_rows(path: str | Path) -> int | None:
@@ -251,5 +274,14 @@ def read_poses(path: str | Path) -> Poses:
             swarm_s = f["swarm/scores"][:n].astype(np.float32)
             if swarm_h.ndim != 3 or swarm_h.shape[2] != 23 or swarm_s.shape != swarm_h.shape[:2]:
                 raise FormatError(f"swarm datasets have shapes {swarm_h.shape} and {swarm_s.shape}", path)
+        marks = {}
+        if all(name in f for name in _LANDMARK_DATASETS):
+            for name, (dtype, tail) in _LANDMARK_DATASETS.items():
+                d = f[name]
+                if not isinstance(d, h5py.Dataset) or tuple(d.shape[1:]) != tail or d.shape[0] < n:
+                    raise FormatError(f"dataset {name} has shape {getattr(d, 'shape', None)}, want "
+                                      f"({n}, {', '.join(map(str, tail))})", path)
+                marks[name] = d[:n].astype(dtype)
     return Poses(data["frame_index"], data["poses"], data["keypoints"], data["score"], data["energy"],
-                 data["status"], timing, attrs, swarm_h, swarm_s)
+                 data["status"], timing, attrs, swarm_h, swarm_s, marks.get("landmarks/uv"),
+                 marks.get("landmarks/presence"))
