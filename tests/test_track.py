@@ -69,9 +69,10 @@ def cli_subprocess(*args, **kw):
 
 
 def assert_same_rows(a, b, rows=None):
-    """Every row dataset equal bit for bit (NaN = NaN); timings exist for the same stages and rows."""
+    """Every row dataset equal bit for bit (NaN = NaN), the stored landmarks too; timings exist for the same
+    stages and rows."""
     rows = slice(None) if rows is None else rows
-    for name in ROW_DATASETS:
+    for name in ROW_DATASETS + ("landmarks_uv", "landmarks_presence"):
         x, y = getattr(a, name)[rows], getattr(b, name)
         assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True), name
     assert sorted(a.timing) == sorted(b.timing) == sorted(STAGES)
@@ -105,6 +106,17 @@ def test_a_synthetic_sequence_is_tracked_with_a_bounded_error(session, full):
     assert cfg == Config().override({"tracking.workers": 1}).to_dict()
     assert p.attrs["session"] == str(session) and json.loads(p.attrs["hand_model"])
     assert all(np.all(p.timing[s] >= 0) for s in STAGES) and np.all(p.timing["render"] > 0)
+
+
+def test_the_landmark_networks_answer_is_stored_beside_each_row(session, full):
+    """poses.h5 holds the landmarks the network found on every frame, near the tracked keypoints' projection."""
+    from handtrack_cli.io import Session
+
+    p, min_presence = read_poses(full), Config().landmarks.min_presence
+    assert p.landmarks_uv.shape == (FRAMES, 21, 2) and p.landmarks_presence.shape == (FRAMES,)
+    assert np.all(p.landmarks_presence >= min_presence)
+    offset_px = np.linalg.norm(Session(session).intrinsics.project(p.keypoints) - p.landmarks_uv, axis=2)
+    assert np.median(offset_px) < 6.0, np.median(offset_px, axis=1)
 
 
 def test_stdout_output_is_a_valid_hdf5_file(session, full_window2, short_window, tmp_path):
@@ -206,10 +218,11 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
 def _first_rows(done, k: int, path: Path) -> Path:
     """The first k rows of ``done`` written by PosesWriter into a new file ``path``."""
     attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
-    with PosesWriter(path, STAGES, attrs) as w:
+    with PosesWriter(path, STAGES, attrs, landmarks=True) as w:
         for i in range(k):
             w.append(PoseRow(int(done.frame_index[i]), done.poses[i], done.keypoints[i], float(done.score[i]),
-                             done.energy[i], int(done.status[i]), {s: float(done.timing[s][i]) for s in STAGES}))
+                             done.energy[i], int(done.status[i]), {s: float(done.timing[s][i]) for s in STAGES},
+                             landmarks_uv=done.landmarks_uv[i], landmarks_presence=float(done.landmarks_presence[i])))
     return path
 
 
@@ -285,6 +298,8 @@ def test_frames_without_a_hand_and_bad_frames_get_their_status_rows(session, tmp
         assert np.isnan(p.poses[i]).all() and np.isnan(p.keypoints[i]).all()
         assert np.isnan(p.score[i]) and np.isnan(p.energy[i]).all()
     assert np.isfinite(p.poses[[0, 2, 4]]).all() and np.isfinite(p.score[[0, 2, 4]]).all()
+    assert np.isnan(p.landmarks_uv[[1, 3]]).all() and np.isnan(p.landmarks_presence[[1, 3]]).all()
+    assert np.isfinite(p.landmarks_uv[[0, 2, 4]]).all()
     truth = read_ground_truth(session / "ground_truth.h5")
     error_mm = 1000 * np.linalg.norm(p.keypoints[[0, 2, 4]] - truth.keypoints[[0, 2, 4]], axis=2)
     assert error_mm.mean(axis=1).max() < 12.0
@@ -387,7 +402,8 @@ def test_a_ctrl_c_in_the_middle_of_a_row_leaves_whole_rows(session, full, tmp_pa
     first3 = tmp_path / "first3.h5"  # an uninterrupted run over the same frames
     assert main(["-q", "track", str(session), "-o", str(first3), "--workers", "1", "--end", "3"]) == 0
     done = read_poses(first3)
-    writer = Writer(out, STAGES, {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "session")})
+    writer = Writer(out, STAGES, {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "session")},
+                    landmarks=True)
     with pytest.raises(KeyboardInterrupt):
         track_session(s, cfg, range(3), writer=writer, tracker=Tracker(cfg, s.size, s.intrinsics))
     writer.close()

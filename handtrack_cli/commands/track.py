@@ -116,7 +116,8 @@ def track_command(session, output, start, end, step, particles, generations, bud
     writer = None
     try:
         writer = PosesWriter(path, STAGES, attrs, resume=resume, keep_rows=keep,
-                             swarm_particles=cfg.pso.particles if save_swarm else None)
+                             swarm_particles=cfg.pso.particles if save_swarm else None,
+                             landmarks=cfg.landmarks.enabled)
         track_session(s, cfg, frames, writer=writer, resume=(last_pose, before_pose, recent), save_swarm=save_swarm,
                       progress=lambda it: progress(it, total=len(frames), desc="tracking"), tracker=tracker,
                       on_bad_frame=lambda bad: tqdm.write(f"bad frame {bad.index}: {bad}", file=sys.stderr))

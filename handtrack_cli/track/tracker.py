@@ -91,6 +91,8 @@ class FrameResult:
     timing: dict[str, float] = field(default_factory=dict)
     swarm_hypotheses: np.ndarray | None = None  # (P, 23) the last generation
     swarm_scores: np.ndarray | None = None  # (P,)
+    landmarks_uv: np.ndarray | None = None  # (21, 2) the landmark network's answer, pixels (None: it did not run)
+    landmarks_presence: float = float("nan")
 
     @classmethod
     def empty(cls, frame_index: int, status: int, timing: dict[str, float] | None = None) -> "FrameResult":
@@ -481,7 +483,9 @@ class Tracker:
         # the last generation, best first; an initialisation search's larger swarm is cut to p particles
         keep = np.argsort(swarm.scores, kind="stable")[:self.cfg.pso.particles]
         return FrameResult(sight.frame_index, pose, kp.astype(np.float32), score, energy.astype(np.float32), status,
-                           timing, swarm.positions[keep].astype(np.float32), swarm.scores[keep].astype(np.float32))
+                           timing, swarm.positions[keep].astype(np.float32), swarm.scores[keep].astype(np.float32),
+                           None if flm is None else flm.uv.astype(np.float32),
+                           float("nan") if flm is None else float(flm.presence))
 
     def _predict(self) -> np.ndarray | None:
         """Constant-velocity prediction (23,) from the last two tracked frames, or None."""
@@ -798,7 +802,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             _append_whole(writer, PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
                                           result.energy, result.status, result.timing,
                                           result.swarm_hypotheses if save_swarm else None,
-                                          result.swarm_scores if save_swarm else None))
+                                          result.swarm_scores if save_swarm else None,
+                                          result.landmarks_uv, result.landmarks_presence))
         results.append(result)
         if on_result is not None:
             on_result(result, observation)
