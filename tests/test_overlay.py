@@ -105,18 +105,21 @@ def run(tmp_path_factory):
     return root, model, poses
 
 
-def write_run(path, session, model, poses, swarm=None):
+def write_run(path, session, model, poses, swarm=None, landmarks_uv=None):
     """poses.h5 of the fixture's run (statuses tracked, no hand, re-initialised); ``swarm`` = (hypotheses
-    (N, P, 23), scores (N, P)) is saved as ``track --save-swarm`` does."""
+    (N, P, 23), scores (N, P)) is saved as ``track --save-swarm`` does, ``landmarks_uv`` (N, 21, 2) as the
+    tracker stores the landmark network's answer."""
     attrs = {"config": json.dumps(Config().to_dict()), "skin_model": json.dumps(SkinModel.load().to_dict()),
              "hand_model": "default", "session": str(session)}
     stages = ("load", "render", "total")
-    with PosesWriter(path, stages, attrs, swarm_particles=None if swarm is None else swarm[0].shape[1]) as pw:
+    with PosesWriter(path, stages, attrs, swarm_particles=None if swarm is None else swarm[0].shape[1],
+                     landmarks=landmarks_uv is not None) as pw:
         for i, (p, status) in enumerate(zip(poses, (0, 1, 2))):
             kp = model.forward(p).keypoints[0]
             pw.append(PoseRow(i, p.astype(np.float32), kp.astype(np.float32), 0.125 * (i + 1),
                               np.zeros(3, np.float32), status, {s: 0.1 for s in stages},
-                              *((None, None) if swarm is None else (swarm[0][i], swarm[1][i]))))
+                              *((None, None) if swarm is None else (swarm[0][i], swarm[1][i])),
+                              landmarks_uv=None if landmarks_uv is None else landmarks_uv[i], landmarks_presence=0.9))
     return path
 
 
@@ -264,6 +267,29 @@ def test_picture_of_a_depth_only_frame_and_of_a_box(run):
         assert int(box[bv, bu, 2]) > int(plain[bv, bu, 2]) + 15
     finally:
         composer.close()
+
+
+def test_overlay_draws_the_stored_landmarks(run, tmp_path, capsys):
+    """--landmarks rings each stored landmark in yellow (here 8 px beside the fitted keypoint it belongs to);
+    a file without landmarks/uv is a one-line error."""
+    from handtrack_cli.analysis import LANDMARK_COLOUR
+
+    root, model, poses = run
+    uv = np.stack([K.project(model.forward(p).keypoints[0]) for p in poses]) + [8.0, 0.0]
+    uv[1] = np.nan  # the "no hand" frame: the network did not run
+    marked = write_run(tmp_path / "marked.h5", root / "session", model, poses, landmarks_uv=uv)
+    png = tmp_path / "png"
+    assert main(["-q", "render-overlay", str(root / "session"), str(marked), "-o", str(tmp_path / "m.mp4"),
+                 "--png", str(png), "--landmarks"]) == 0
+    for i in (0, 2):
+        image = cv2.cvtColor(cv2.imread(str(png / f"{i:06d}.png")), cv2.COLOR_BGR2RGB)
+        u, v = np.rint(uv[i, 12]).astype(int)  # the middle fingertip's landmark: a ring around it
+        ring = image[v - 4:v + 5, u - 4:u + 5].reshape(-1, 3).astype(int)
+        assert (np.abs(ring - LANDMARK_COLOUR).max(axis=1) < 60).any(), i
+    assert main(["render-overlay", str(root / "session"), str(root / "poses.h5"), "-o", str(tmp_path / "n.mp4"),
+                 "--landmarks"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no landmarks/uv" in err and len(err.splitlines()) == 1, err
 
 
 def test_overlay_errors_are_one_line(run, tmp_path, capsys):

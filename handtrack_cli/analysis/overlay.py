@@ -5,7 +5,9 @@ Each video frame shows, side by side:
 * the RGB frame (a depth-only session: its depth image in grey) with the
   hand model rendered in the tracked pose (a real, shaded OpenGL render with
   the session's intrinsics) blended over it as a transparent coloured
-  overlay, optionally with the 21-keypoint skeleton; the objective score in
+  overlay, optionally with the 21-keypoint skeleton and the landmark
+  network's 21 landmarks as the tracker stored them (``landmarks/uv``: where
+  the network and the fitted model disagree); the objective score in
   the bottom-left corner, the frame number and the status at the top
   (:meth:`OverlayComposer.picture` draws this panel, and the pictures of
   ``handtrack report``);
@@ -62,6 +64,7 @@ CROP_PADDING = 0.15
 CROP_MIN_PX = 16.0
 MODEL_COLOUR = (0.25, 0.75, 1.0)  # RGB 0..1 of the rendered model
 MASK_COLOUR = np.array([255, 60, 200], dtype=np.float32)  # skin mask painted over depth
+LANDMARK_COLOUR = (255, 255, 0)  # RGB of the network's landmarks (hollow rings, apart from the skeleton's dots)
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,7 @@ class OverlayOptions:
     """What a frame of the overlay shows beyond the two main panels."""
 
     keypoints: bool = False  # the 21-keypoint skeleton over the RGB panel
+    landmarks: bool = False  # the landmark network's 21 landmarks (poses.h5 landmarks/uv) over the RGB panel
     swarm: bool = False  # miniatures of the last generation's hypotheses
     energy: bool = False  # the per-pixel depth-difference map (eq. 3.27)
     alpha: float = 0.55  # opacity of the rendered model over the RGB frame
@@ -150,6 +154,17 @@ def draw_skeleton(image: np.ndarray, keypoints_uv: np.ndarray, thickness: int = 
     radius = max(1, thickness + 1)
     for k in np.flatnonzero(ok):
         cv2.circle(image, tuple(map(int, pts[k])), radius, FINGER_COLOURS[finger(k)], -1, cv2.LINE_AA)
+    return image
+
+
+def draw_landmarks(image: np.ndarray, landmarks_uv: np.ndarray, radius: int = 3) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 RGB with ``landmarks_uv`` (21, 2) pixels drawn in place as rings of
+    :data:`LANDMARK_COLOUR` with a dark rim; non-finite landmarks are skipped."""
+    uv = np.asarray(landmarks_uv, dtype=np.float64)
+    for u, v in uv[np.all(np.isfinite(uv), axis=1)]:
+        centre = (int(round(u)), int(round(v)))
+        cv2.circle(image, centre, radius + 1, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.circle(image, centre, radius, LANDMARK_COLOUR, 1, cv2.LINE_AA)
     return image
 
 
@@ -393,7 +408,8 @@ class OverlayComposer:
 
         ``frame``: the session frame, or the :class:`BadFrame` in its place;
         ``row``: the poses.h5 row of this frame as ``{"pose" (23,), "keypoints"
-        (21, 3) m, "score", "status"}`` or None (not processed);
+        (21, 3) m, "score", "status"}`` and, with the ``landmarks`` option,
+        ``"landmarks_uv"`` (21, 2) pixels, or None (not processed);
         ``swarm``: the row's last generation (P, 23) and scores (P,), or None.
         """
         w, h, cfg = self.width, self.height, self.cfg
@@ -412,6 +428,8 @@ class OverlayComposer:
             right = paint_mask(self.depth_picture(frame.depth), obs.mask)
         left = self.picture(frame, row["pose"] if draw_model else None,
                             row["keypoints"] if draw_model and self.options.keypoints else None)
+        if self.options.landmarks and row is not None and row.get("landmarks_uv") is not None:
+            draw_landmarks(left, row["landmarks_uv"], radius=max(2, round(h / 160)))
         label = STATUS_NAMES.get(status, f"status {status}") if row is not None else "not tracked"
         put_text(left, f"frame {index:06d}  {label}", "top-left")
         if draw_model:
@@ -508,6 +526,9 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
         raise HandtrackError(f"no row in frames {start}..{end} (end exclusive; --all-frames draws them without "
                              "a model)", poses_path)
     swarm = swarm_of(poses, poses_path) if options.swarm else None
+    if options.landmarks and poses.landmarks_uv is None:
+        raise FormatError("no landmarks/uv dataset (written by track with the landmark network, since 0.8.3)",
+                          poses_path)
     model = run_hand_model(poses, cfg)
     composer = OverlayComposer(model, cfg, session.intrinsics, session.size, run_skin_model(poses, cfg, poses_path),
                                options, swarm_particles=0 if swarm is None else swarm[0].shape[1])
@@ -521,7 +542,8 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
             for index, frame in zip(shown.tolist(), frames):
                 r = int(lookup[index])
                 row = None if r < 0 else {"pose": poses.poses[r], "keypoints": poses.keypoints[r],
-                                          "score": poses.score[r], "status": poses.status[r]}
+                                          "score": poses.score[r], "status": poses.status[r],
+                                          "landmarks_uv": None if poses.landmarks_uv is None else poses.landmarks_uv[r]}
                 image = composer.compose(frame, index, row, None if swarm is None or r < 0
                                          else (swarm[0][r], swarm[1][r]))
                 video.write(image)

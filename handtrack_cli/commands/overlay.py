@@ -25,14 +25,16 @@ from ._common import echo, progress
                    "(default: only the frames POSES.h5 has a row for).")
 @click.option("--fps", type=float, default=None, help="Frame rate of the video (default: the session's).")
 @click.option("--keypoints", is_flag=True, help="Draw the 21-keypoint skeleton.")
+@click.option("--landmarks", is_flag=True,
+              help="Draw the landmark network's 21 landmarks as the tracker stored them (yellow rings).")
 @click.option("--swarm", is_flag=True, help="A strip of the last generation's hypotheses (needs track --save-swarm).")
 @click.option("--energy", is_flag=True, help="A panel of the per-pixel depth difference min(|D_O - D_R|, tau_M2).")
 @click.option("--png", "png_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Also save every frame as DIR/NNNNNN.png.")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), default=None,
               help="OpenGL platform (default: the run's render.backend).")
-def overlay_command(session_path, poses_path, output, start, end, all_frames, fps, keypoints, swarm, energy, png_dir,
-                    backend):
+def overlay_command(session_path, poses_path, output, start, end, all_frames, fps, keypoints, landmarks, swarm, energy,
+                    png_dir, backend):
     """Video of POSES.h5 over SESSION: the model rendered in the tracked pose over
     the RGB frame (a depth-only session: over its depth image), the skin mask
     over the depth frame, the score, frame number and status. One video frame
@@ -44,7 +46,7 @@ def overlay_command(session_path, poses_path, output, start, end, all_frames, fp
         raise HandtrackError("the video must be an .mp4 file", output)
     session = Session(session_path)
     poses = read_poses(poses_path)
-    options = OverlayOptions(keypoints=keypoints, swarm=swarm, energy=energy)
+    options = OverlayOptions(keypoints=keypoints, landmarks=landmarks, swarm=swarm, energy=energy)
     written = render_overlay(session, poses, poses_path, output, start, end, fps, options, png_dir,
                              progress=lambda it, total: progress(it, total=total, desc="overlay"), backend=backend,
                              all_frames=all_frames)
