@@ -25,7 +25,7 @@ from handtrack_cli.analysis import (
 from handtrack_cli.camera import Intrinsics
 from handtrack_cli.cli import cli, main
 from handtrack_cli.config import Config
-from handtrack_cli.io import PoseRow, PosesWriter, SessionWriter, read_poses, write_ground_truth
+from handtrack_cli.io import PoseRow, Poses, PosesWriter, SessionWriter, read_poses, write_ground_truth
 from handtrack_cli.model import HandModel
 from handtrack_cli.observe import SKIN_STRONG, SkinModel, colours_of_class
 from handtrack_cli.pose import named_pose
@@ -188,7 +188,8 @@ K = Intrinsics(fx=577.3 / 4, fy=579.4 / 4, cx=(W - 1) / 2, cy=(H - 1) / 2)
 def rendered_run(root, frames: int = 12, truth: bool = True):
     """A session of the model hand moving sideways (skin-coloured over grey, its depth in mm, 1.5 m behind) and a
     poses.h5 tracking it with an x error growing 0 .. 22 mm; frame 0 is the slow initialisation, frame 5 "no
-    hand". ``truth``: the rendered keypoints are the session's ground_truth.h5. Returns (poses path, session)."""
+    hand". ``truth``: the rendered keypoints are the session's ground_truth.h5. The stored landmarks are the true
+    keypoints' projection (presence 0.9; none on the "no hand" frame). Returns (poses path, session)."""
     model, skin = HandModel.load(), SkinModel.load()
     strong = colours_of_class(skin, SKIN_STRONG)[len(colours_of_class(skin, SKIN_STRONG)) // 2]
     poses = [named_pose("open-palm", position_m=(0.03 * np.sin(i / 3), 0.09, 0.5)) for i in range(frames)]
@@ -204,7 +205,7 @@ def rendered_run(root, frames: int = 12, truth: bool = True):
     attrs = {"config": Config().to_json(), "skin_model": skin.to_json(), "hand_model": json.dumps(model.to_dict()),
              "session": str(session)}
     stages = ("load", "skin", "render", "optimise", "total")
-    with PosesWriter(root / "poses.h5", stages, attrs) as pw:
+    with PosesWriter(root / "poses.h5", stages, attrs, landmarks=True) as pw:
         for i, p in enumerate(poses):
             status = 2 if i == 0 else 1 if i == 5 else 0
             total = 3.0 if i == 0 else 0.1 + 0.01 * (i % 3)
@@ -216,7 +217,9 @@ def rendered_run(root, frames: int = 12, truth: bool = True):
             if status == 1:
                 est, kp = np.full(23, np.nan), np.full((21, 3), np.nan)
             pw.append(PoseRow(i, est.astype(np.float32), kp.astype(np.float32), 0.1 + 0.01 * i,
-                              np.zeros(3, np.float32), status, timing))
+                              np.zeros(3, np.float32), status, timing,
+                              landmarks_uv=None if status == 1 else K.project(true_kp[i]).astype(np.float32),
+                              landmarks_presence=np.nan if status == 1 else 0.9))
     check_format("session", session)
     check_format("poses", root / "poses.h5")
     return root / "poses.h5", session
@@ -255,6 +258,30 @@ def test_report_with_ground_truth_has_the_filmstrip_and_the_worst_frames(rendere
         assert blue_pixels(estimate) > 3 * blue_pixels(truth), (blue_pixels(estimate), blue_pixels(truth))
     assert "mm max" in text and "F = 0.1" in text
     assert "plot-joints" in page.figures and "plot-trajectories" in page.figures
+
+
+def test_report_sets_the_fit_against_the_stored_landmarks(rendered):
+    """With the session's camera, the page plots the fitted keypoints against the stored landmarks and sums
+    them up in the summary (the fit drifts from them by 2 mm a frame)."""
+    out, _ = rendered
+    page = parse(out)
+    assert "plot-landmarks" in page.figures
+    text = " ".join(page.text)
+    assert "fit against landmarks" in text and "over 11 frames" in text
+
+
+def test_landmark_offsets_are_the_median_pixel_distance():
+    """Offsets of 3, 4 px give 5 px; a row without a pose or whose network found no hand is NaN."""
+    from handtrack_cli.analysis.report import landmark_offsets_px
+
+    kp = np.tile(base_keypoints(1), (3, 1, 1)).astype(np.float32)
+    uv = K.project(kp.astype(np.float64)) + [3.0, 4.0]
+    kp[1] = np.nan
+    poses = Poses(np.arange(3), np.zeros((3, 23), np.float32), kp, np.zeros(3), np.zeros((3, 3)),
+                  np.array([0, 1, 0], np.uint8), {}, {}, None, None, uv.astype(np.float32),
+                  np.array([0.9, 0.9, 0.5], np.float32))
+    offsets = landmark_offsets_px(poses, K, 0.75)
+    assert offsets[0] == pytest.approx(5.0, abs=1e-3) and np.isnan(offsets[1:]).all()
 
 
 def test_report_without_ground_truth_has_the_filmstrip_alone(tmp_path):

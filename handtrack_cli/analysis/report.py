@@ -14,7 +14,10 @@ base64, and there is no script. In reading order it shows:
   estimate beside the ground-truth skeleton, and the **accuracy** plots:
   error per frame, error per keypoint and frame (a heatmap, with the mean per
   keypoint beside it), the success curve;
-* the **score and status** per frame, the **keypoint trajectories** (wrist
+* the **score and status** per frame; with the landmark network's answer
+  stored in poses.h5 and the session's camera, the fitted model **against
+  the landmarks** per frame (a second opinion that needs no ground truth);
+  the **keypoint trajectories** (wrist
   and fingertips, x y z in the camera frame over time, the ground truth
   dashed), the **time** per frame per stage with the initialisation frames
   marked and the axis scaled to the steady state, and the average time per
@@ -189,6 +192,40 @@ def plot_score_status(frame_index: np.ndarray, score: np.ndarray, status: np.nda
     strip.set_xlabel("frame")
     if len(frame_index):
         strip.legend(loc="upper center", bbox_to_anchor=(0.5, -0.9), ncol=4, fontsize=8, frameon=False)
+    return figure_png(fig)
+
+
+def landmark_offsets_px(poses: Poses, intrinsics, min_presence: float) -> np.ndarray:
+    """(N,) the median distance, pixels, between each row's fitted keypoints projected with ``intrinsics``
+    and the landmarks the network found on its frame (``landmarks/uv``); NaN where the row has no pose, the
+    network did not run or its presence is below ``min_presence`` (it found no hand)."""
+    n = len(poses)
+    out = np.full(n, np.nan)
+    if poses.landmarks_uv is None or not n:
+        return out
+    presence = np.nan_to_num(np.asarray(poses.landmarks_presence, dtype=np.float64), nan=-1.0)
+    ok = (np.isfinite(poses.keypoints).all(axis=(1, 2)) & np.isfinite(poses.landmarks_uv).all(axis=(1, 2))
+          & (presence >= min_presence) & (poses.keypoints[:, :, 2] > 0).all(axis=1))
+    if ok.any():
+        uv = intrinsics.project(poses.keypoints[ok].astype(np.float64))
+        out[ok] = np.median(np.linalg.norm(uv - poses.landmarks_uv[ok], axis=2), axis=1)
+    return out
+
+
+def plot_landmark_offsets(frame_index: np.ndarray, offsets_px: np.ndarray, presence: np.ndarray) -> bytes:
+    """The per-frame offsets of :func:`landmark_offsets_px` (N,) above the network's presence score (N,)."""
+    plt = pyplot()
+    fig, (ax, pres) = plt.subplots(2, 1, figsize=(9, 3.8), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    ax.plot(frame_index, offsets_px, lw=1, color="#d62728")
+    ax.set_ylabel("median offset (px)")
+    ax.set_ylim(bottom=0)
+    ax.set_title("fitted keypoints against the landmark network")
+    ax.grid(True, alpha=0.3)
+    pres.plot(frame_index, presence, lw=1, color="#7f7f7f")
+    pres.set_ylim(0, 1.05)
+    pres.set_ylabel("presence")
+    pres.set_xlabel("frame")
+    pres.grid(True, alpha=0.3)
     return figure_png(fig)
 
 
@@ -382,8 +419,10 @@ def plot_trajectories(frame_index: np.ndarray, keypoints_m: np.ndarray, status: 
     return figure_png(fig)
 
 
-def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth | None = None) -> list[Plot]:
-    """Every figure of the report for a tracking result (and its evaluation and ground truth, if there are)."""
+def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth | None = None,
+                intrinsics=None) -> list[Plot]:
+    """Every figure of the report for a tracking result (and its evaluation and ground truth, if there are;
+    ``intrinsics``: the session's camera, for the fitted model against the stored landmarks)."""
     plots = []
     if evaluation is not None and evaluation.evaluated:
         plots.append(Plot("error", "Keypoint error per frame", plot_frame_errors(evaluation),
@@ -400,6 +439,13 @@ def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth 
     plots.append(Plot("score", "Score and status per frame", plot_score_status(poses.frame_index, poses.score,
                                                                               poses.status),
                       "Objective F of the chosen hypothesis (lower is better); the strip shows each frame's status."))
+    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics, run_min_presence(poses))
+    if offsets is not None and np.isfinite(offsets).any():
+        plots.append(Plot("landmarks", "Fitted model against the landmark network",
+                          plot_landmark_offsets(poses.frame_index, offsets, poses.landmarks_presence),
+                          "Median distance between the fitted keypoints' projection and the landmarks the "
+                          "network found (poses.h5), and its presence score: a second opinion without ground "
+                          "truth. A jump: they disagree (either may be wrong)."))
     if len(poses):
         plots.append(Plot("trajectories", "Keypoint trajectories",
                           plot_trajectories(poses.frame_index, poses.keypoints, poses.status,
@@ -571,9 +617,10 @@ def speed_rows(poses: Poses) -> list[tuple[str, str]]:
 
 
 def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | None,
-                 session_path: str | None = None) -> list[tuple[str, str]]:
+                 session_path: str | None = None, intrinsics=None) -> list[tuple[str, str]]:
     """(label, value) rows of the summary table, each value one short line; ``session_path`` is the session the
-    report read (when it is not the one the run recorded, both are shown)."""
+    report read (when it is not the one the run recorded, both are shown); ``intrinsics`` its camera (the
+    fitted model against the stored landmarks)."""
     counts = status_counts(poses.status)
     rows = [
         ("frames", f"{len(poses)}" + (f" ({int(poses.frame_index[0])}-{int(poses.frame_index[-1])})" if len(poses)
@@ -595,6 +642,12 @@ def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | 
             ("jitter", _fmt(evaluation.jitter_mm, " mm", 2)
              + f" (on still ground truth, {evaluation.still_pairs} frame pairs)"),
         ]
+    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics, run_min_presence(poses))
+    if offsets is not None and np.isfinite(offsets).any():
+        rows.append(("fit against landmarks", f"median {np.nanmedian(offsets):.1f} px over "
+                                               f"{int(np.isfinite(offsets).sum())} frames, 90th percentile "
+                                               f"{np.nanpercentile(offsets, 90):.1f} px (the landmark network's "
+                                               "answer; no ground truth needed)"))
     recorded = str(poses.attrs.get("session", "") or "")
     if session_path is not None and session_path != recorded:
         rows.append(("session", session_path + (f" (the run recorded {recorded})" if recorded else "")))
@@ -623,6 +676,16 @@ def config_rows(poses: Poses) -> list[tuple[str, str]]:
         else:
             rows.append((str(section), json.dumps(values)))
     return rows
+
+
+def run_min_presence(poses: Poses) -> float:
+    """The run's ``landmarks.min_presence`` (the default when its configuration does not parse)."""
+    tree = _json_attr(poses, "config")
+    try:
+        return from_dict(tree, "config attribute").landmarks.min_presence if isinstance(tree, dict) else \
+            Config().landmarks.min_presence
+    except ConfigError:
+        return Config().landmarks.min_presence
 
 
 def config_toml(poses: Poses) -> str | None:
@@ -816,7 +879,8 @@ def render_html(title: str, plots: list[Plot], summary: list[tuple[str, str]], c
         parts.append(_note("No evaluated frame (none tracked with known ground truth)."))
     parts += [_plot(by_key[k]) for k in ACCURACY_PLOTS if k in by_key]
     parts.append("</section>")
-    for heading, keys in (("Score and status", ("score",)), ("Keypoint trajectories", ("trajectories",)),
+    for heading, keys in (("Score and status", ("score",)), ("Against the landmarks", ("landmarks",)),
+                          ("Keypoint trajectories", ("trajectories",)),
                           ("Time", ("timing", "modules", "phases"))):
         shown = [by_key[k] for k in keys if k in by_key]
         if len(shown) == 1:
@@ -847,10 +911,11 @@ def render_html(title: str, plots: list[Plot], summary: list[tuple[str, str]], c
 
 def build_report(poses: Poses, title: str, evaluation: Evaluation | None = None, truth_path: str | None = None,
                  truth: GroundTruth | None = None, pictures: FramePictures | None = None, subtitle: str = "",
-                 session_path: str | None = None) -> str:
+                 session_path: str | None = None, intrinsics=None) -> str:
     """The whole HTML page for a tracking result and, if given, its evaluation against ground truth
-    (``truth``: the ground truth itself, for the per-keypoint plots) and its :func:`frame_pictures`."""
-    return render_html(title, build_plots(poses, evaluation, truth),
-                       summary_rows(poses, evaluation, truth_path, session_path), config_rows(poses),
+    (``truth``: the ground truth itself, for the per-keypoint plots), its :func:`frame_pictures` and the
+    session's camera ``intrinsics`` (the fitted model against the stored landmarks)."""
+    return render_html(title, build_plots(poses, evaluation, truth, intrinsics),
+                       summary_rows(poses, evaluation, truth_path, session_path, intrinsics), config_rows(poses),
                        joint_rows(evaluation), pictures, config_toml(poses), hand_model_rows(poses),
                        skin_model_rows(poses), subtitle, has_truth=evaluation is not None)

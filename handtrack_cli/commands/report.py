@@ -104,9 +104,15 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
         truth = read_ground_truth(truth_path)
         evaluation = evaluate_files(poses, truth)
     pictures = run_pictures(poses, poses_path, session_path, truth, filmstrip, worst, backend)
+    intrinsics = None
+    if session_path is not None:
+        try:
+            intrinsics = Session(session_path).intrinsics
+        except HandtrackError:
+            intrinsics = None  # (the pictures' note already says what is wrong with the session)
     page = build_report(poses, "handtrack report", evaluation, None if truth_path is None else str(truth_path),
                         truth, pictures, subtitle=str(poses_path),
-                        session_path=None if session_path is None else str(session_path))
+                        session_path=None if session_path is None else str(session_path), intrinsics=intrinsics)
     tmp = output.with_name(output.name + ".tmp")
     tmp.write_text(page, encoding="utf-8")
     tmp.replace(output)
