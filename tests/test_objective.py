@@ -183,8 +183,8 @@ def test_accumulators_equal_the_pixel_by_pixel_definition(data):
     shape = data.draw(st.tuples(st.integers(1, 6), st.integers(1, 6)))
     d_o = data.draw(hnp.arrays(np.float32, shape, elements=st.sampled_from(
         [0.0, 350.0, 400.0, 480.0, 500.0, 540.0, 900.0, 925.0])))
-    d_r = data.draw(hnp.arrays(np.float32, (2, *shape), elements=st.sampled_from(
-        [0.0, 0.375, 0.4, 0.5, 0.53125, 0.5625, 0.9, 0.9375])))
+    d_r = data.draw(hnp.arrays(np.float32, (2, *shape), elements=st.sampled_from(  # float32 values: exact
+        [float(np.float32(v)) for v in (0.0, 0.375, 0.4, 0.5, 0.53125, 0.5625, 0.9, 0.9375)])))
     s_o = data.draw(hnp.arrays(bool, shape))
     a = OBJ.accumulators(d_r, observe(d_o, s_o))
     for k in range(2):
