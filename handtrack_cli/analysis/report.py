@@ -420,9 +420,9 @@ def plot_trajectories(frame_index: np.ndarray, keypoints_m: np.ndarray, status: 
 
 
 def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth | None = None,
-                intrinsics=None) -> list[Plot]:
+                offsets_px: np.ndarray | None = None) -> list[Plot]:
     """Every figure of the report for a tracking result (and its evaluation and ground truth, if there are;
-    ``intrinsics``: the session's camera, for the fitted model against the stored landmarks)."""
+    ``offsets_px`` (N,): the fitted model against the stored landmarks, :func:`landmark_offsets_px`)."""
     plots = []
     if evaluation is not None and evaluation.evaluated:
         plots.append(Plot("error", "Keypoint error per frame", plot_frame_errors(evaluation),
@@ -439,10 +439,9 @@ def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth 
     plots.append(Plot("score", "Score and status per frame", plot_score_status(poses.frame_index, poses.score,
                                                                               poses.status),
                       "Objective F of the chosen hypothesis (lower is better); the strip shows each frame's status."))
-    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics, run_min_presence(poses))
-    if offsets is not None and np.isfinite(offsets).any():
+    if offsets_px is not None and np.isfinite(offsets_px).any():
         plots.append(Plot("landmarks", "Fitted model against the landmark network",
-                          plot_landmark_offsets(poses.frame_index, offsets, poses.landmarks_presence),
+                          plot_landmark_offsets(poses.frame_index, offsets_px, poses.landmarks_presence),
                           "Median distance between the fitted keypoints' projection and the landmarks the "
                           "network found (poses.h5), and its presence score: a second opinion without ground "
                           "truth. A jump: they disagree (either may be wrong)."))
@@ -617,10 +616,10 @@ def speed_rows(poses: Poses) -> list[tuple[str, str]]:
 
 
 def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | None,
-                 session_path: str | None = None, intrinsics=None) -> list[tuple[str, str]]:
+                 session_path: str | None = None, offsets_px: np.ndarray | None = None) -> list[tuple[str, str]]:
     """(label, value) rows of the summary table, each value one short line; ``session_path`` is the session the
-    report read (when it is not the one the run recorded, both are shown); ``intrinsics`` its camera (the
-    fitted model against the stored landmarks)."""
+    report read (when it is not the one the run recorded, both are shown); ``offsets_px`` (N,) the fitted
+    model against the stored landmarks (:func:`landmark_offsets_px`)."""
     counts = status_counts(poses.status)
     rows = [
         ("frames", f"{len(poses)}" + (f" ({int(poses.frame_index[0])}-{int(poses.frame_index[-1])})" if len(poses)
@@ -642,11 +641,10 @@ def summary_rows(poses: Poses, evaluation: Evaluation | None, truth_path: str | 
             ("jitter", _fmt(evaluation.jitter_mm, " mm", 2)
              + f" (on still ground truth, {evaluation.still_pairs} frame pairs)"),
         ]
-    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics, run_min_presence(poses))
-    if offsets is not None and np.isfinite(offsets).any():
-        rows.append(("fit against landmarks", f"median {np.nanmedian(offsets):.1f} px over "
-                                               f"{int(np.isfinite(offsets).sum())} frames, 90th percentile "
-                                               f"{np.nanpercentile(offsets, 90):.1f} px (the landmark network's "
+    if offsets_px is not None and np.isfinite(offsets_px).any():
+        rows.append(("fit against landmarks", f"median {np.nanmedian(offsets_px):.1f} px over "
+                                               f"{int(np.isfinite(offsets_px).sum())} frames, 90th percentile "
+                                               f"{np.nanpercentile(offsets_px, 90):.1f} px (the landmark network's "
                                                "answer; no ground truth needed)"))
     recorded = str(poses.attrs.get("session", "") or "")
     if session_path is not None and session_path != recorded:
@@ -915,7 +913,8 @@ def build_report(poses: Poses, title: str, evaluation: Evaluation | None = None,
     """The whole HTML page for a tracking result and, if given, its evaluation against ground truth
     (``truth``: the ground truth itself, for the per-keypoint plots), its :func:`frame_pictures` and the
     session's camera ``intrinsics`` (the fitted model against the stored landmarks)."""
-    return render_html(title, build_plots(poses, evaluation, truth, intrinsics),
-                       summary_rows(poses, evaluation, truth_path, session_path, intrinsics), config_rows(poses),
+    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics, run_min_presence(poses))
+    return render_html(title, build_plots(poses, evaluation, truth, offsets),
+                       summary_rows(poses, evaluation, truth_path, session_path, offsets), config_rows(poses),
                        joint_rows(evaluation), pictures, config_toml(poses), hand_model_rows(poses),
                        skin_model_rows(poses), subtitle, has_truth=evaluation is not None)
