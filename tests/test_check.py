@@ -216,6 +216,15 @@ def test_valid_files_made_here_are_accepted(case, tmp_path):
     assert CHECKS[kind](path) == []
 
 
+def test_landmark_datasets_of_the_wrong_shape_are_named(tmp_path):
+    """poses.h5's optional landmarks/uv must be (N, 21, 2): one line naming the dataset and its shape."""
+    p = _poses_file(tmp_path)
+    with h5py.File(p, "a", locking=False) as f:
+        f.create_dataset("landmarks/uv", data=np.zeros((3, 20, 2), np.float32))
+        f.create_dataset("landmarks/presence", data=np.zeros(3, np.float32))
+    assert_rejected("poses", p, lines=1, naming="landmarks/uv")
+
+
 def test_a_depth_only_session_still_needs_its_depth_frames(tmp_path):
     """A depth-only session is checked frame by frame like any other."""
     path = _depth_only(tmp_path)
