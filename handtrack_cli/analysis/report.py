@@ -676,26 +676,27 @@ def config_rows(poses: Poses) -> list[tuple[str, str]]:
     return rows
 
 
+def recorded_config(poses: Poses) -> Config | None:
+    """The run's configuration (its ``config`` attribute); None when it is not one this version reads."""
+    tree = _json_attr(poses, "config")
+    if not isinstance(tree, dict):
+        return None
+    try:
+        return from_dict(tree, "config attribute")
+    except ConfigError:
+        return None
+
+
 def run_min_presence(poses: Poses) -> float:
     """The run's ``landmarks.min_presence`` (the default when its configuration does not parse)."""
-    tree = _json_attr(poses, "config")
-    try:
-        return from_dict(tree, "config attribute").landmarks.min_presence if isinstance(tree, dict) else \
-            Config().landmarks.min_presence
-    except ConfigError:
-        return Config().landmarks.min_presence
+    return (recorded_config(poses) or Config()).landmarks.min_presence
 
 
 def config_toml(poses: Poses) -> str | None:
     """The run's configuration as commented TOML (:func:`~handtrack_cli.config.to_toml`); None when the
     ``config`` attribute is not a configuration this version reads."""
-    tree = _json_attr(poses, "config")
-    if not isinstance(tree, dict):
-        return None
-    try:
-        return to_toml(from_dict(tree, "config attribute"))
-    except ConfigError:
-        return None
+    cfg = recorded_config(poses)
+    return None if cfg is None else to_toml(cfg)
 
 
 def _flatten(tree, prefix: str = "") -> list[tuple[str, str]]:

@@ -45,21 +45,28 @@ def find_ground_truth(poses: Poses, poses_path: Path, session: Path | None) -> P
     return path if path.is_file() else None
 
 
-def run_pictures(poses: Poses, poses_path: Path, session_path: Path | None, truth, filmstrip: int, worst: int,
-                 backend: str | None) -> FramePictures:
-    """The report's frame pictures, or a one-line note saying why there are none (no session, an unreadable
-    one, no OpenGL: the rest of the report is written all the same)."""
+def open_session(session_path: Path | None) -> tuple[Session | None, str]:
+    """The run's session, or None and a one-line note saying why there is none (not found, unreadable)."""
+    if session_path is None:
+        return None, ("No session to draw the frames from: the one recorded in the run was not found "
+                      "(give it with --session).")
+    try:
+        return Session(session_path), ""
+    except SessionError as e:
+        return None, f"The session's frames cannot be read ({e})."
+
+
+def run_pictures(poses: Poses, poses_path: Path, session: Session | None, note: str, truth, filmstrip: int,
+                 worst: int, backend: str | None) -> FramePictures:
+    """The report's frame pictures over ``session`` (:func:`open_session`), or a one-line note saying why
+    there are none (``note`` when there is no session, no OpenGL: the rest of the report is written all the
+    same)."""
     from ..analysis.overlay import run_config, run_skin_model
 
     if filmstrip <= 0 and worst <= 0:
         return FramePictures(note="Pictures turned off (--filmstrip 0 --worst 0).")
-    if session_path is None:
-        return FramePictures(note="No session to draw the frames from: the one recorded in the run was not found "
-                                  "(give it with --session).")
-    try:
-        session = Session(session_path)
-    except SessionError as e:
-        return FramePictures(note=f"The session's frames cannot be read ({e}).")
+    if session is None:
+        return FramePictures(note=note)
     cfg = run_config(poses, poses_path).override({"render.backend": backend})
     try:
         return frame_pictures(poses, session, cfg, run_skin_model(poses, cfg, poses_path), truth, filmstrip, worst)
@@ -103,16 +110,12 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
     if truth_path is not None:
         truth = read_ground_truth(truth_path)
         evaluation = evaluate_files(poses, truth)
-    pictures = run_pictures(poses, poses_path, session_path, truth, filmstrip, worst, backend)
-    intrinsics = None
-    if session_path is not None:
-        try:
-            intrinsics = Session(session_path).intrinsics
-        except HandtrackError:
-            intrinsics = None  # (the pictures' note already says what is wrong with the session)
+    opened, note = open_session(session_path)
+    pictures = run_pictures(poses, poses_path, opened, note, truth, filmstrip, worst, backend)
     page = build_report(poses, "handtrack report", evaluation, None if truth_path is None else str(truth_path),
                         truth, pictures, subtitle=str(poses_path),
-                        session_path=None if session_path is None else str(session_path), intrinsics=intrinsics)
+                        session_path=None if session_path is None else str(session_path),
+                        intrinsics=None if opened is None else opened.intrinsics)
     tmp = output.with_name(output.name + ".tmp")
     tmp.write_text(page, encoding="utf-8")
     tmp.replace(output)

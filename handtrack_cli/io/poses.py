@@ -240,6 +240,19 @@ def count_rows(path: str | Path) -> int | None:
         return None
 
 
+def _read_rows(f: h5py.File, name: str, dtype, tail: tuple[int, ...], n: int, path: Path) -> np.ndarray:
+    """The first ``n`` rows of dataset ``name`` (N, *tail) as ``dtype``; it may hold one more (the
+    partial-row rule). Raises :class:`FormatError` when it is missing or of another shape."""
+    if name not in f or not isinstance(f[name], h5py.Dataset):
+        raise FormatError(f"missing dataset {name!r}", path)
+    d = f[name]
+    if len(d.shape) < 1 or tuple(d.shape[1:]) != tail:
+        raise FormatError(f"dataset {name} has shape {d.shape}, want (N, {', '.join(map(str, tail))})", path)
+    if d.shape[0] not in (n, n + 1):
+        raise FormatError(f"dataset {name} has {d.shape[0]} rows, frame_index {n}", path)
+    return d[:n].astype(dtype)
+
+
 def read_poses(path: str | Path) -> Poses:
     """Read and validate ``poses.h5``."""
     path = Path(path)
@@ -250,14 +263,7 @@ def read_poses(path: str | Path) -> Poses:
             raise FormatError("missing dataset 'frame_index'", path)
         n = f["frame_index"].shape[0]  # complete rows; a killed writer may have left one more elsewhere
         for name, (dtype, tail) in _ROW_DATASETS.items():
-            if name not in f or not isinstance(f[name], h5py.Dataset):
-                raise FormatError(f"missing dataset {name!r}", path)
-            d = f[name]
-            if len(d.shape) < 1 or tuple(d.shape[1:]) != tail:
-                raise FormatError(f"dataset {name} has shape {d.shape}, want (N, {', '.join(map(str, tail))})", path)
-            if d.shape[0] not in (n, n + 1):
-                raise FormatError(f"dataset {name} has {d.shape[0]} rows, frame_index {n}", path)
-            data[name] = d[:n].astype(dtype)
+            data[name] = _read_rows(f, name, dtype, tail, n, path)
         timing = {}
         if "timing" in f:
             for stage, d in f["timing"].items():
@@ -274,14 +280,8 @@ def read_poses(path: str | Path) -> Poses:
             swarm_s = f["swarm/scores"][:n].astype(np.float32)
             if swarm_h.ndim != 3 or swarm_h.shape[2] != 23 or swarm_s.shape != swarm_h.shape[:2]:
                 raise FormatError(f"swarm datasets have shapes {swarm_h.shape} and {swarm_s.shape}", path)
-        marks = {}
-        if all(name in f for name in _LANDMARK_DATASETS):
-            for name, (dtype, tail) in _LANDMARK_DATASETS.items():
-                d = f[name]
-                if not isinstance(d, h5py.Dataset) or tuple(d.shape[1:]) != tail or d.shape[0] < n:
-                    raise FormatError(f"dataset {name} has shape {getattr(d, 'shape', None)}, want "
-                                      f"({n}, {', '.join(map(str, tail))})", path)
-                marks[name] = d[:n].astype(dtype)
+        marks = ({name: _read_rows(f, name, dtype, tail, n, path) for name, (dtype, tail) in _LANDMARK_DATASETS.items()}
+                 if all(name in f for name in _LANDMARK_DATASETS) else {})
     return Poses(data["frame_index"], data["poses"], data["keypoints"], data["score"], data["energy"],
                  data["status"], timing, attrs, swarm_h, swarm_s, marks.get("landmarks/uv"),
                  marks.get("landmarks/presence"))
