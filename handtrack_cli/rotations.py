@@ -14,20 +14,29 @@ import numpy as np
 
 
 # --- rotations (eq. 3.19) ------------------------------------------------------------------------
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+def quaternion_to_matrix(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Rotation matrices (..., 3, 3) of quaternions (..., 4) ``qx qy qz qw`` (scalar last).
 
-    The quaternion is normalised first; a zero quaternion is the identity.
+    The quaternion is normalised first; a zero quaternion is the identity. ``out``: an array to
+    write the matrices into (any (..., 3, 3) view, such as the rotation block of (..., 4, 4)
+    transforms). Component arithmetic, no stacking: the kinematics calls this for every swarm
+    generation and every inverse-kinematics step, where numpy's per-call overhead is the cost.
     """
     q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    q = np.where(n > 1e-12, q / np.where(n > 1e-12, n, 1.0), np.array([0.0, 0.0, 0.0, 1.0]))
-    x, y, z, w = np.moveaxis(q, -1, 0)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n = np.sqrt(x * x + y * y + z * z + w * w)  # np.linalg.norm's sum, in its order
+    ok = n > 1e-12
+    if not ok.all():
+        n = np.where(ok, n, 1.0)
+        x, y, z = np.where(ok, x, 0.0), np.where(ok, y, 0.0), np.where(ok, z, 0.0)
+        w = np.where(ok, w, 1.0)
+    x, y, z, w = x / n, y / n, z / n, w / n
     xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
-    r = np.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
-                  2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
-                  2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], axis=-1)
-    return r.reshape(q.shape[:-1] + (3, 3))
+    r = np.empty(q.shape[:-1] + (3, 3)) if out is None else out
+    r[..., 0, 0], r[..., 0, 1], r[..., 0, 2] = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
+    r[..., 1, 0], r[..., 1, 1], r[..., 1, 2] = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+    r[..., 2, 0], r[..., 2, 1], r[..., 2, 2] = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+    return r
 
 
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
@@ -106,20 +115,33 @@ def quat_from_axis_degrees(axis: Sequence[float], degrees: float) -> np.ndarray:
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a b`` of quaternions (..., 4), scalar last: rotation b, then a."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
+
+
+def vector_norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean lengths (...,) of 3-vectors (..., 3): ``np.linalg.norm(v, axis=-1)`` to the bit (its sum,
+    in its order), without its per-call overhead."""
+    v = np.asarray(v, dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
 
 
 def quat_from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Unit quaternions (..., 4) of rotations by ``angle`` (..., rad) about ``axis`` (..., 3)."""
     axis = np.asarray(axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
-    half = 0.5 * np.asarray(angle, dtype=np.float64)[..., None]
-    return np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1)
+    axis = axis / vector_norm(axis)[..., None]
+    half = 0.5 * np.asarray(angle, dtype=np.float64)
+    out = np.empty(np.broadcast_shapes(axis.shape[:-1], half.shape) + (4,))
+    out[..., :3] = axis * np.sin(half)[..., None]
+    out[..., 3] = np.cos(half)
+    return out
 
 
 def quat_slerp(a: np.ndarray, b: np.ndarray, s: np.ndarray) -> np.ndarray:

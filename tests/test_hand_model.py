@@ -48,6 +48,7 @@ from handtrack_cli.rotations import (
     rotation_x,
     rotation_y,
     rotation_z,
+    vector_norm,
 )
 
 KP = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
@@ -101,6 +102,27 @@ def test_quaternion_exact_values_and_round_trip():
     q *= np.where(q[:, 3:] < 0, -1, 1)
     np.testing.assert_allclose(matrix_to_quaternion(quaternion_to_matrix(q)), q, atol=1e-12)
 
+
+
+def test_quaternion_to_matrix_is_the_normalised_formula_to_the_bit_into_out_too():
+    """quaternion_to_matrix is the textbook formula on the quaternion divided by np.linalg.norm, bit for bit
+    (a zero quaternion the identity), and writes the same numbers into ``out``, a view of 4x4 transforms."""
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(500, 4)) * rng.choice([1e-13, 1e-3, 1.0, 1e3], size=(500, 1))
+    q[::50] = 0.0
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    u = np.where(n > 1e-12, q / np.where(n > 1e-12, n, 1.0), [0.0, 0.0, 0.0, 1.0])
+    x, y, z, w = u.T
+    ref = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                    2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                    2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1).reshape(-1, 3, 3)
+    np.testing.assert_array_equal(quaternion_to_matrix(q), ref)
+    g = np.zeros((500, 4, 4))
+    quaternion_to_matrix(q, out=g[:, :3, :3])
+    np.testing.assert_array_equal(g[:, :3, :3], ref)
+    assert (g[:, 3] == 0).all() and (g[:, :3, 3] == 0).all()
+    v = rng.normal(size=(7, 5, 3))
+    np.testing.assert_array_equal(vector_norm(v), np.linalg.norm(v, axis=-1))
 
 # --- the open hand and the frame convention ------------------------------------------------------
 def test_identity_and_zero_angles_give_the_open_hand(model):

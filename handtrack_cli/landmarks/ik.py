@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..pose import ANGLES, N_POSE, project_to_pose_space
-from ..rotations import matrix_to_quaternion, quat_from_axis_angle, quat_multiply
+from ..rotations import matrix_to_quaternion, quat_from_axis_angle, quat_multiply, vector_norm
 
 PALM_KEYPOINTS = np.array([0, 5, 9, 13, 17])
 
@@ -50,7 +50,7 @@ class IKResult:
 
 def _rotvec_quaternion(rv: np.ndarray) -> np.ndarray:
     """Quaternions (..., 4) of rotation vectors (..., 3) (axis times angle, radians)."""
-    angle = np.linalg.norm(rv, axis=-1)
+    angle = vector_norm(rv)
     axis = np.where(angle[..., None] > 1e-12, rv / np.where(angle > 1e-12, angle, 1.0)[..., None], [1.0, 0.0, 0.0])
     return quat_from_axis_angle(axis, angle)
 

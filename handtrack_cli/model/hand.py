@@ -318,7 +318,7 @@ class HandModel:
             raise ValueError(f"poses must have shape (P, {N_POSE}), got {np.shape(poses)}")
         n = p.shape[0]
         g0 = np.zeros((n, 4, 4))
-        g0[:, :3, :3] = quaternion_to_matrix(p[:, :4])
+        quaternion_to_matrix(p[:, :4], out=g0[:, :3, :3])
         g0[:, :3, 3] = p[:, 4:7]
         g0[:, 3, 3] = 1.0
         if self.handedness == "left":
