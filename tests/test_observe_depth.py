@@ -91,7 +91,7 @@ def test_percentile_and_column_medians_are_numpys():
     """The candidate's one-partition percentile is ``np.percentile`` (to the input's precision: numpy
     interpolates float32 in float32) and its column medians ``np.median(axis=0)`` exactly, on float32 and
     float64 values of any length."""
-    from handtrack_cli.observe._reductions import column_medians, percentile
+    from handtrack_cli._reductions import column_medians, percentile
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 10, 101, 4000):
@@ -103,6 +103,21 @@ def test_percentile_and_column_medians_are_numpys():
             pts = rng.random((n, 3)).astype(dtype)
             np.testing.assert_array_equal(column_medians(pts), np.median(pts, axis=0))
 
+
+
+def test_row_percentiles_are_numpys_nanpercentile_to_the_bit():
+    """row_percentiles equals ``np.nanpercentile(axis=1)`` exactly on rows with any number of NaNs, one finite
+    value or none missing, at every percentile the lifting might be configured with."""
+    from handtrack_cli._reductions import row_percentiles
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        rows, k = int(rng.integers(1, 25)), int(rng.integers(1, 300))
+        x = np.round(rng.random((rows, k)) * 3000 + 300) if trial % 2 else rng.normal(size=(rows, k))
+        x[rng.random((rows, k)) < rng.random()] = np.nan
+        x[np.isnan(x).all(axis=1), 0] = 7.0  # every row keeps a value
+        for q in (0.0, 12.5, 25.0, 30.0, 50.0, 100.0):
+            np.testing.assert_array_equal(row_percentiles(x, q), np.nanpercentile(x, q, axis=1))
 
 def test_face_touching_the_hand_is_not_in_the_hand_mask():
     """A skin face touching the thumb in the image, 0.35 m behind the hand: S_O holds the hand, not the face."""

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._reductions import row_percentiles
+
 #: Radius (m) of the hand at each keypoint (formats.md order): the wrist and palm are thicker than
 #: the fingers, the tips thinner. Joint centres lie this far behind the visible surface.
 KEYPOINT_RADIUS_M = np.array([0.015,
@@ -74,7 +76,7 @@ def lift_landmarks(uv: np.ndarray, z_rel_px: np.ndarray, depth_mm: np.ndarray, i
     measured = ok.any(axis=1)
     surface = np.full(21, np.nan)
     if measured.any():
-        surface[measured] = np.nanpercentile(samples[measured], surface_percentile, axis=1) * 1e-3
+        surface[measured] = row_percentiles(samples[measured], surface_percentile) * 1e-3
     z = surface + radius_m
     if z_rel_px is not None:
         z_rel_m = np.asarray(z_rel_px, dtype=np.float64) * z_hand / intrinsics.fx
@@ -86,3 +88,4 @@ def lift_landmarks(uv: np.ndarray, z_rel_px: np.ndarray, depth_mm: np.ndarray, i
             measured = measured & ~bad
     points = intrinsics.backproject(uv[:, 0], uv[:, 1], z)
     return points, measured
+

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ._reductions import column_medians, percentile
+from .._reductions import column_medians, percentile
 
 #: Holes of at most this many pixels inside a blob are sensor speckle (pixels without depth), pixels.
 SPECKLE_PX = 6

@@ -47,11 +47,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .._reductions import column_medians
 from ..camera import KINECT_V1, Intrinsics
 from ..config import AdaptConfig, CandidateConfig, SegmentConfig
 from ..io.session import Frame
 from ..timing import StageTimer
-from ._reductions import column_medians
 from .components import hysteresis, skin_components
 from .hand_candidate import hand_candidate
 from .skin_adapt import AdaptiveSkin

@@ -43,7 +43,7 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from ._reductions import column_medians
+from .._reductions import column_medians
 from .skin_model import SkinModel, index_of_uv, rgb_to_uv
 
 
