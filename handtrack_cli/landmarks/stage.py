@@ -70,13 +70,12 @@ def blacked_out(rgb: np.ndarray, mask: np.ndarray, margin: float) -> np.ndarray:
     """``rgb`` (H, W, 3) uint8 with every pixel farther than ``margin`` times the extent of ``mask``
     (H, W) bool (the longer side of its box, pixels) from the mask set to black."""
     h, w = mask.shape
-    vs, us = np.nonzero(mask)
-    r = int(np.ceil(margin * max(np.ptp(us), np.ptp(vs))))
-    box = (slice(max(0, int(vs.min()) - r), min(h, int(vs.max()) + r + 1)),
-           slice(max(0, int(us.min()) - r), min(w, int(us.max()) + r + 1)))
+    u0, v0, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask, dtype=bool).view(np.uint8))  # its box
+    r = int(np.ceil(margin * max(bw - 1, bh - 1)))
+    box = (slice(max(0, v0 - r), min(h, v0 + bh + r)), slice(max(0, u0 - r), min(w, u0 + bw + r)))
     near = cv2.distanceTransform((~mask[box]).view(np.uint8), cv2.DIST_L2, 3) <= r
     out = np.zeros_like(rgb)
-    out[box] = np.where(near[..., None], rgb[box], 0)
+    np.copyto(out[box], rgb[box], where=near[..., None])
     return out
 
 
