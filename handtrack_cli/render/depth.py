@@ -61,6 +61,16 @@ def _shader_source(name: str) -> str:
 _INSTANCE_FLOATS = 14
 
 
+def _det3(m: np.ndarray) -> np.ndarray:
+    """Determinants (...,) of 3x3 matrices (..., 3, 3), in float64 by the rule of Sarrus (only their signs
+    are used: a pass's face culling; LAPACK's per-matrix call costs more than a pass's own draw)."""
+    m = np.asarray(m, dtype=np.float64)
+    a, b, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    d, e, f = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    g, h, i = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 class _DepthGL:
     """GL objects of one :class:`DepthRenderer` in one process: context, program, VAOs, buffers, FBOs."""
 
@@ -171,7 +181,7 @@ class _DepthGL:
         # The primitives are closed, outward-wound surfaces: drawing only the faces turned to the
         # camera gives the same depth at about half the rasteriser's work. A mirrored transform
         # (det < 0, left hands) turns its winding round; a pass mixing both signs is not culled.
-        det = np.linalg.det(transforms[:, :, :3, :3].astype(np.float64))
+        det = _det3(transforms[:, :, :3, :3])
         if (det > 0).all() or (det < 0).all():
             GL.glEnable(GL.GL_CULL_FACE)
             GL.glCullFace(GL.GL_FRONT if (det > 0).all() else GL.GL_BACK)
