@@ -69,15 +69,20 @@ class Objective:
         """
         c = self.cfg
         d_r = rendered_m * np.float32(1000.0)
-        d_o = obs.depth_mm[None]
-        diff = np.abs(d_o - d_r)
-        r_in = (d_r >= self.z_min_mm) & (d_r <= self.z_max_mm)
-        d_m = r_in & ((obs.in_range[None] & (diff < np.float32(c.tau_m1_mm))) | (d_o == 0))
-        s_o = obs.mask[None]
-        a_delta = np.minimum(diff, np.float32(c.tau_m2_mm)).sum(axis=(1, 2), dtype=np.float64)
-        a_or = (s_o | d_m).sum(axis=(1, 2), dtype=np.float64)
-        a_and = (s_o & d_m).sum(axis=(1, 2), dtype=np.float64)
-        return np.stack([a_delta, a_or, a_and], axis=1)
+        d_m = d_r >= self.z_min_mm  # D_R in range ...
+        d_m &= d_r <= self.z_max_mm
+        diff = np.abs(np.subtract(obs.depth_mm, d_r, out=d_r), out=d_r)  # |D_O - D_R|, in D_R's buffer
+        near = diff < np.float32(c.tau_m1_mm)  # ... and near an in-range D_O, or no D_O at all
+        near &= obs.in_range
+        near |= obs.depth_mm == 0
+        d_m &= near
+        a_delta = np.minimum(diff, np.float32(c.tau_m2_mm), out=diff).sum(axis=(1, 2), dtype=np.float64)
+        a_and = (d_m & obs.mask).sum(axis=(1, 2), dtype=np.float64)
+        # |S_O or D_M| = |S_O| + |D_M| - |S_O and D_M|: whole pixel counts, exact in float64
+        a_or = float(np.count_nonzero(obs.mask)) + d_m.sum(axis=(1, 2), dtype=np.float64) - a_and
+        out = np.empty((len(a_delta), 3))
+        out[:, 0], out[:, 1], out[:, 2] = a_delta, a_or, a_and
+        return out
 
     def energies(self, rendered_m: np.ndarray, obs: TiledObservation, poses: np.ndarray) -> np.ndarray:
         """(P, 3) float64 F1, F2, F3 (eqs. 3.30-3.32) of P hypotheses ``poses`` (P, 23)."""
