@@ -94,6 +94,22 @@ class AdaptiveSkin:
         """What the frames seen so far taught it: (updates, first and second moments, model, adapted once)."""
         return self.updates, self._m1, self._m2, self.model, self._adapted_once
 
+    def moments(self) -> tuple[int, np.ndarray | None, np.ndarray | None]:
+        """The whole of what the frames seen so far taught it, as ``poses.h5`` stores it (``skin/*``):
+        (updates, the session's (U, V) mean (2,), its second moment E[c c^T] (2, 2)), None before any update."""
+        return self.updates, self._m1, self._m2
+
+    def restore(self, updates: int, mean: np.ndarray | None, second_moment: np.ndarray | None) -> None:
+        """Go on from :meth:`moments` of an earlier run (``--resume``): the same model, to the bit."""
+        if int(updates) <= 0 or mean is None or second_moment is None:
+            self.reset()
+            return
+        self.updates = int(updates)
+        self._m1 = np.array(mean, dtype=np.float64).reshape(2)
+        self._m2 = np.array(second_moment, dtype=np.float64).reshape(2, 2)
+        self.model = self._adapted()
+        self._adapted_once = True
+
     def update(self, rgb: np.ndarray, hand_mask: np.ndarray) -> bool:
         """Adapt to the colours of ``rgb`` under ``hand_mask``; returns whether the model changed."""
         cfg = self.cfg
