@@ -225,6 +225,16 @@ def test_landmark_datasets_of_the_wrong_shape_are_named(tmp_path):
     assert_rejected("poses", p, lines=1, naming="landmarks/uv")
 
 
+
+def test_skin_datasets_of_the_wrong_kind_or_shape_are_named(tmp_path):
+    """poses.h5's optional skin/updates must be integers and skin/uv_second_moment (N, 2, 2): one line each."""
+    p = _poses_file(tmp_path)
+    with h5py.File(p, "a", locking=False) as f:
+        f.create_dataset("skin/updates", data=np.zeros(3, np.float32))
+        f.create_dataset("skin/uv_mean", data=np.zeros((3, 2)))
+        f.create_dataset("skin/uv_second_moment", data=np.zeros((3, 4)))
+    assert_rejected("poses", p, lines=2, naming="skin/")
+
 def test_a_depth_only_session_still_needs_its_depth_frames(tmp_path):
     """A depth-only session is checked frame by frame like any other."""
     path = _depth_only(tmp_path)

@@ -107,11 +107,33 @@ def test_landmark_datasets_round_trip_and_resume(tmp_path):
     assert got.head(1).landmarks_uv.shape == (1, 21, 2)
 
 
+
+def test_skin_datasets_round_trip_and_resume(tmp_path):
+    """skin/updates, skin/uv_mean and skin/uv_second_moment hold the adapted skin colour after each row (0 and
+    NaN before the first adaptation), in float64 to the bit, pass the contract and are carried on by a
+    resumed writer."""
+    p = tmp_path / "poses.h5"
+    mean, second = np.array([107.38332563, 131.09716974]), np.array([[11533.7015, 14077.5708], [14077.5708, 17186.97]])
+    with PosesWriter(p, STAGES, ATTRS, skin=True) as w:
+        w.append(row(0))  # not adapted yet
+        w.append(PoseRow(**{**vars(row(1)), "skin_updates": 1, "skin_uv_mean": mean, "skin_uv_second_moment": second}))
+    with PosesWriter(p, STAGES, ATTRS, resume=True) as w:
+        w.append(PoseRow(**{**vars(row(2)), "skin_updates": 2, "skin_uv_mean": mean + 1,
+                            "skin_uv_second_moment": second}))
+    check_format("poses", p)
+    got = read_poses(p)
+    assert list(got.skin_updates) == [0, 1, 2] and np.isnan(got.skin_uv_mean[0]).all()
+    assert np.array_equal(got.skin_uv_mean[1], mean) and np.array_equal(got.skin_uv_mean[2], mean + 1)
+    assert np.array_equal(got.skin_uv_second_moment[1:], [second, second])
+    assert got.head(2).skin_uv_second_moment.shape == (2, 2, 2)
+    assert got.skin_updates.dtype == np.int32 and got.skin_uv_mean.dtype == np.float64
+
 def test_a_file_without_landmark_datasets_reads_none(tmp_path):
     p = tmp_path / "poses.h5"
     with PosesWriter(p, STAGES, ATTRS) as w:
         w.append(row(0))
     assert read_poses(p).landmarks_uv is None and read_poses(p).landmarks_presence is None
+    assert read_poses(p).skin_updates is None and read_poses(p).skin_uv_mean is None
 
 
 def test_swarm_datasets(tmp_path):

@@ -38,6 +38,7 @@ from .hdf5 import _open_h5, _str
 from .poses import (
     _LANDMARK_DATASETS,
     _ROW_DATASETS,
+    _SKIN_DATASETS,
     POSES_FORMAT,
     STATUS_NAMES,
     STATUS_REINITIALISED,
@@ -55,7 +56,7 @@ UNIT_QUATERNION_TOLERANCE = 1e-3
 
 # dtype kinds of the row datasets: the contract's dtypes are what writers write; a reader takes any
 # width of the same kind (formats.md 2), as the project's readers and the reference checker do
-_KINDS = {"frame_index": "iu", "status": "u"}
+_KINDS = {"frame_index": "iu", "status": "u", "skin/updates": "iu"}
 _KIND_NAMES = {"iu": "an integer", "u": "an unsigned integer", "f": "a float"}
 
 
@@ -376,7 +377,8 @@ def check_poses(path: str | Path) -> list[str]:
     writer was killed mid-row); ``timing/<stage>``; the optional
     ``swarm/hypotheses`` (N, P, 23) and ``swarm/scores`` (N, P) of ``track
     --save-swarm``; the optional ``landmarks/uv`` (N, 21, 2) and
-    ``landmarks/presence`` (N,); the attributes; on the first N rows: ``frame_index``
+    ``landmarks/presence`` (N,); the optional ``skin/updates`` (N,) integers, ``skin/uv_mean`` (N, 2) and
+    ``skin/uv_second_moment`` (N, 2, 2); the attributes; on the first N rows: ``frame_index``
     non-negative and strictly increasing, ``status`` one of 0-3, and a
     finite unit quaternion on tracked and re-initialised rows.
     """
@@ -409,11 +411,14 @@ def _poses_rules(f: h5py.File, path: Path, problems: list[str]) -> None:
         elif h is not None and _check_rows(h, "swarm/hypotheses", "f", h.shape[1:], n, True, path, problems) \
                 and s is not None:
             _check_rows(s, "swarm/scores", "f", (h.shape[1],), n, True, path, problems)
-    if "landmarks" in f:  # optional: the landmark network's answer of each row (the tracker with landmarks)
-        for name, (_, tail) in _LANDMARK_DATASETS.items():
-            d = _dataset(f, name, path, problems)
-            if d is not None:
-                _check_rows(d, name, "f", tail, n, True, path, problems)
+    # optional groups: the landmark network's answer of each row (the tracker with landmarks), the adapted
+    # skin colour after each row's frame (adapt.enabled)
+    for group, datasets in (("landmarks", _LANDMARK_DATASETS), ("skin", _SKIN_DATASETS)):
+        if group in f:
+            for name, (_, tail) in datasets.items():
+                d = _dataset(f, name, path, problems)
+                if d is not None:
+                    _check_rows(d, name, _KINDS.get(name, "f"), tail, n, True, path, problems)
     for key in POSES_ATTRIBUTES:
         if key not in f.attrs:
             problems.append(f"{path}: missing attribute {key!r}")

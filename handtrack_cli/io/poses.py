@@ -45,6 +45,16 @@ _LANDMARK_DATASETS = {
     "landmarks/presence": (np.float32, ()),
 }
 
+#: Optional per-row datasets of the session's adapted skin colour after the row's frame (written when the
+#: skin adapts, ``adapt.enabled``): how many frames it has adapted to (0: the prior alone), the running mean
+#: of the hand's (U, V) colour and its second moment, NaN before the first adaptation. ``--resume`` goes on
+#: from them, so a resumed run classifies skin as an uninterrupted one.
+_SKIN_DATASETS = {
+    "skin/updates": (np.int32, ()),
+    "skin/uv_mean": (np.float64, (2,)),
+    "skin/uv_second_moment": (np.float64, (2, 2)),
+}
+
 
 @dataclass
 class PoseRow:
@@ -61,6 +71,9 @@ class PoseRow:
     swarm_scores: np.ndarray | None = None  # (P,) their scores F
     landmarks_uv: np.ndarray | None = None  # (21, 2) the network's landmarks, pixels (None: it did not run)
     landmarks_presence: float = float("nan")  # their presence score
+    skin_updates: int = 0  # frames the session's skin colour has adapted to after this one (0: the prior)
+    skin_uv_mean: np.ndarray | None = None  # (2,) the adapted (U, V) mean (None: not adapted)
+    skin_uv_second_moment: np.ndarray | None = None  # (2, 2) its second moment
 
 
 class PosesWriter:
@@ -74,17 +87,22 @@ class PosesWriter:
     hypotheses in ``swarm/hypotheses`` (N, P, 23) and ``swarm/scores`` (N, P).
     With ``landmarks``, each row also stores the landmark network's answer in
     ``landmarks/uv`` (N, 21, 2) pixels and ``landmarks/presence`` (N,), NaN
-    where it did not run. With ``resume=True`` an existing file is opened and extended; its rows are
-    available as :attr:`done` (set of frame indices); with ``keep_rows`` only
-    its first that many rows are kept (the rest are tracked again).
+    where it did not run. With ``skin``, each row also stores the adapted
+    skin colour after its frame (``skin/updates``, ``skin/uv_mean``,
+    ``skin/uv_second_moment``). With ``resume=True`` an existing file is
+    opened and extended; its rows are available as :attr:`done` (set of
+    frame indices); with ``keep_rows`` only its first that many rows are
+    kept (the rest are tracked again).
     """
 
     def __init__(self, path: str | Path, stages: Iterable[str], attrs: dict[str, str], resume: bool = False,
-                 swarm_particles: int | None = None, keep_rows: int | None = None, landmarks: bool = False):
+                 swarm_particles: int | None = None, keep_rows: int | None = None, landmarks: bool = False,
+                 skin: bool = False):
         self.path = Path(path)
         self.stages = tuple(stages)
         self.swarm_particles = swarm_particles
         self.landmarks = landmarks
+        self.skin = skin
         if resume and self.path.exists():
             self._open_existing(attrs, keep_rows)
         else:
@@ -104,9 +122,9 @@ class PosesWriter:
             f.create_dataset("swarm/hypotheses", shape=(0, p, 23), maxshape=(None, p, 23), dtype=np.float32,
                              chunks=(1, p, 23))
             f.create_dataset("swarm/scores", shape=(0, p), maxshape=(None, p), dtype=np.float32, chunks=(1, p))
-        if self.landmarks:
-            for name, (dtype, tail) in _LANDMARK_DATASETS.items():
-                f.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype, chunks=(64, *tail))
+        optional = {**(_LANDMARK_DATASETS if self.landmarks else {}), **(_SKIN_DATASETS if self.skin else {})}
+        for name, (dtype, tail) in optional.items():
+            f.create_dataset(name, shape=(0, *tail), maxshape=(None, *tail), dtype=dtype, chunks=(64, *tail))
         f.attrs["format"] = POSES_FORMAT
         f.attrs["version"] = 1
         f.attrs["pose_names"] = list(POSE_NAMES)
@@ -141,6 +159,7 @@ class PosesWriter:
         if "swarm/hypotheses" in f:
             self.swarm_particles = f["swarm/hypotheses"].shape[1]
         self.landmarks = all(name in f for name in _LANDMARK_DATASETS)
+        self.skin = all(name in f for name in _SKIN_DATASETS)  # a file without them goes on without them
         rows = f["frame_index"].shape[0] if keep_rows is None else min(keep_rows, f["frame_index"].shape[0])
         f["frame_index"].resize(rows, axis=0)  # first: frame_index's length counts the complete rows
         f.visititems(lambda name, d: d.resize(rows, axis=0) if isinstance(d, h5py.Dataset) else None)
@@ -171,6 +190,11 @@ class PosesWriter:
             values["landmarks/uv"] = np.full((21, 2), np.nan, np.float32) if row.landmarks_uv is None \
                 else row.landmarks_uv
             values["landmarks/presence"] = row.landmarks_presence
+        if self.skin:
+            adapted = row.skin_updates > 0 and row.skin_uv_mean is not None
+            values["skin/updates"] = row.skin_updates if adapted else 0
+            values["skin/uv_mean"] = row.skin_uv_mean if adapted else np.full(2, np.nan)
+            values["skin/uv_second_moment"] = row.skin_uv_second_moment if adapted else np.full((2, 2), np.nan)
         values["frame_index"] = row.frame_index  # last: frame_index's length counts the complete rows
         for name, value in values.items():
             d = self.file[name]
@@ -213,6 +237,9 @@ class Poses:
     swarm_scores: np.ndarray | None = None  # (N, P)
     landmarks_uv: np.ndarray | None = None  # (N, 21, 2) pixels, when the tracker ran the landmark network
     landmarks_presence: np.ndarray | None = None  # (N,)
+    skin_updates: np.ndarray | None = None  # (N,) int32, when the skin colour adapted (adapt.enabled)
+    skin_uv_mean: np.ndarray | None = None  # (N, 2) float64, NaN before the first adaptation
+    skin_uv_second_moment: np.ndarray | None = None  # (N, 2, 2) float64
 
     def __len__(self) -> int:
         return len(self.frame_index)
@@ -227,7 +254,8 @@ class Poses:
         return Poses(self.frame_index[:n], self.poses[:n], self.keypoints[:n], self.score[:n], self.energy[:n],
                      self.status[:n], {k: v[:n] for k, v in self.timing.items()}, self.attrs,
                      cut(self.swarm_hypotheses), cut(self.swarm_scores), cut(self.landmarks_uv),
-                     cut(self.landmarks_presence))
+                     cut(self.landmarks_presence), cut(self.skin_updates), cut(self.skin_uv_mean),
+                     cut(self.skin_uv_second_moment))
 
 
 def count_rows(path: str | Path) -> int | None:
@@ -280,8 +308,11 @@ def read_poses(path: str | Path) -> Poses:
             swarm_s = f["swarm/scores"][:n].astype(np.float32)
             if swarm_h.ndim != 3 or swarm_h.shape[2] != 23 or swarm_s.shape != swarm_h.shape[:2]:
                 raise FormatError(f"swarm datasets have shapes {swarm_h.shape} and {swarm_s.shape}", path)
-        marks = ({name: _read_rows(f, name, dtype, tail, n, path) for name, (dtype, tail) in _LANDMARK_DATASETS.items()}
-                 if all(name in f for name in _LANDMARK_DATASETS) else {})
+        extra = {}
+        for group in (_LANDMARK_DATASETS, _SKIN_DATASETS):  # optional, all of a group or none
+            if all(name in f for name in group):
+                extra.update({name: _read_rows(f, name, dtype, tail, n, path) for name, (dtype, tail) in group.items()})
     return Poses(data["frame_index"], data["poses"], data["keypoints"], data["score"], data["energy"],
-                 data["status"], timing, attrs, swarm_h, swarm_s, marks.get("landmarks/uv"),
-                 marks.get("landmarks/presence"))
+                 data["status"], timing, attrs, swarm_h, swarm_s, extra.get("landmarks/uv"),
+                 extra.get("landmarks/presence"), extra.get("skin/updates"), extra.get("skin/uv_mean"),
+                 extra.get("skin/uv_second_moment"))
