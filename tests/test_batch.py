@@ -30,7 +30,8 @@ from handtrack_cli.io import read_poses
 pytestmark = pytest.mark.xdist_group("batch")
 
 FRAMES = 8
-ROWS = ("frame_index", "poses", "keypoints", "score", "energy", "status", "landmarks_uv", "landmarks_presence")
+ROWS = ("frame_index", "poses", "keypoints", "score", "energy", "status", "landmarks_uv", "landmarks_presence",
+        "skin_updates", "skin_uv_mean", "skin_uv_second_moment")
 SMALL = """[pso]\nparticles = 8\ngenerations = 4\n[init]\nparticles = 16\ngenerations = 6\n"""
 BOUND_S = 120  # a bound on every wait for a process, never a speed assert
 

@@ -116,6 +116,34 @@ def test_classify_uv_is_the_lut_and_the_adapted_classes_blend_it_with_the_prior(
     np.testing.assert_array_equal(adaptive.classify(rgb), both)
 
 
+
+def test_restored_moments_give_the_adapted_model_and_go_on_adapting_alike():
+    """An AdaptiveSkin restored from another's moments (what poses.h5 stores for --resume) has its model to the
+    bit, classifies alike and stays equal after one more update; zero updates restore the prior."""
+    from handtrack_cli.config import AdaptConfig
+    from handtrack_cli.observe import AdaptiveSkin
+
+    m = SkinModel.load()
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 256, (40, 60, 3), dtype=np.uint8) for _ in range(3)]
+    hand = np.zeros((40, 60), bool)
+    hand[10:30, 10:50] = True
+    for k, rgb in enumerate(frames):
+        rgb[hand] = (150 + 5 * k, 110, 90)
+    first = AdaptiveSkin(m, AdaptConfig())
+    for rgb in frames[:2]:
+        assert first.update(rgb, hand)
+    second = AdaptiveSkin(m, AdaptConfig())
+    second.restore(*first.moments())
+    assert second.model.to_json() == first.model.to_json()
+    np.testing.assert_array_equal(second.classify(frames[2]), first.classify(frames[2]))
+    first.update(frames[2], hand)
+    second.update(frames[2], hand)
+    assert second.moments()[0] == first.moments()[0] == 3
+    np.testing.assert_array_equal(second.moments()[2], first.moments()[2])
+    second.restore(0, None, None)
+    assert second.model is m and second.moments() == (0, None, None)
+
 def test_packaged_default_is_table_b1c_and_valid(tmp_path):
     m = SkinModel.load()
     np.testing.assert_array_equal(m.mean, [112.8, 157.0])

@@ -69,10 +69,11 @@ def cli_subprocess(*args, **kw):
 
 
 def assert_same_rows(a, b, rows=None):
-    """Every row dataset equal bit for bit (NaN = NaN), the stored landmarks too; timings exist for the same
-    stages and rows."""
+    """Every row dataset equal bit for bit (NaN = NaN), the stored landmarks and adapted skin colour too; timings
+    exist for the same stages and rows."""
     rows = slice(None) if rows is None else rows
-    for name in ROW_DATASETS + ("landmarks_uv", "landmarks_presence"):
+    for name in ROW_DATASETS + ("landmarks_uv", "landmarks_presence", "skin_updates", "skin_uv_mean",
+                                "skin_uv_second_moment"):
         x, y = getattr(a, name)[rows], getattr(b, name)
         assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True), name
     assert sorted(a.timing) == sorted(b.timing) == sorted(STAGES)
@@ -218,11 +219,13 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
 def _first_rows(done, k: int, path: Path) -> Path:
     """The first k rows of ``done`` written by PosesWriter into a new file ``path``."""
     attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
-    with PosesWriter(path, STAGES, attrs, landmarks=True) as w:
+    with PosesWriter(path, STAGES, attrs, landmarks=True, skin=True) as w:
         for i in range(k):
             w.append(PoseRow(int(done.frame_index[i]), done.poses[i], done.keypoints[i], float(done.score[i]),
                              done.energy[i], int(done.status[i]), {s: float(done.timing[s][i]) for s in STAGES},
-                             landmarks_uv=done.landmarks_uv[i], landmarks_presence=float(done.landmarks_presence[i])))
+                             landmarks_uv=done.landmarks_uv[i], landmarks_presence=float(done.landmarks_presence[i]),
+                             skin_updates=int(done.skin_updates[i]), skin_uv_mean=done.skin_uv_mean[i],
+                             skin_uv_second_moment=done.skin_uv_second_moment[i]))
     return path
 
 
@@ -403,7 +406,7 @@ def test_a_ctrl_c_in_the_middle_of_a_row_leaves_whole_rows(session, full, tmp_pa
     assert main(["-q", "track", str(session), "-o", str(first3), "--workers", "1", "--end", "3"]) == 0
     done = read_poses(first3)
     writer = Writer(out, STAGES, {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "session")},
-                    landmarks=True)
+                    landmarks=True, skin=True)
     with pytest.raises(KeyboardInterrupt):
         track_session(s, cfg, range(3), writer=writer, tracker=Tracker(cfg, s.size, s.intrinsics))
     writer.close()

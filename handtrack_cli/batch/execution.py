@@ -168,7 +168,8 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
                  **tracker.hand_attributes(),
                  "batch_task": json.dumps({"name": task.name, "chunk": task.chunk, "tracked_from": task.tracked_from,
                                            "first": task.first, "end": task.end})}
-        writer = PosesWriter(part, STAGES, attrs, resume=resume, keep_rows=already, landmarks=cfg.landmarks.enabled)
+        writer = PosesWriter(part, STAGES, attrs, resume=resume, keep_rows=already, landmarks=cfg.landmarks.enabled,
+                             skin=cfg.adapt.enabled)
         rows, stopped = len(writer), False
 
         def counted(frames_):

@@ -13,8 +13,9 @@ blob's principal axis (both directions are tried), and a frame whose score or
 model-to-blob distance says the track is lost is re-initialised the same way.
 
 Randomness is drawn from ``default_rng([seed, frame_index])`` and the pose
-carried to the next frame is rounded to float32 (what ``poses.h5`` stores), so
-a resumed run gives exactly the rows of an uninterrupted one.
+carried to the next frame is rounded to float32 (what ``poses.h5`` stores), and
+``poses.h5`` stores the adapted skin colour after every frame, so a resumed run
+gives exactly the rows of an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -93,6 +94,7 @@ class FrameResult:
     swarm_scores: np.ndarray | None = None  # (P,)
     landmarks_uv: np.ndarray | None = None  # (21, 2) the landmark network's answer, pixels (None: it did not run)
     landmarks_presence: float = float("nan")
+    skin_state: tuple | None = None  # the adapted skin colour after this frame (AdaptiveSkin.moments; None: none)
 
     @classmethod
     def empty(cls, frame_index: int, status: int, timing: dict[str, float] | None = None) -> "FrameResult":
@@ -324,10 +326,12 @@ class Tracker:
 
     # -- state carried between frames --
     def resume_from(self, pose: np.ndarray | None, before: np.ndarray | None = None,
-                    recent_scores=()) -> None:
+                    recent_scores=(), skin_state: tuple | None = None) -> None:
         """Continue after a frame whose stored pose (23,) was ``pose`` and the one before it
         ``before`` (None/NaN: not tracked); ``recent_scores``: the scores F of the tracked rows since
-        the last untracked one (the loss test by a score jump compares against them)."""
+        the last untracked one (the loss test by a score jump compares against them); ``skin_state``: the
+        adapted skin colour after that frame (:meth:`skin_state`, as ``poses.h5`` stores it; None: the skin
+        goes on as it is)."""
         def valid(p):
             p = None if p is None else np.asarray(p, dtype=np.float32)
             return None if p is None or not np.isfinite(p).all() else p
@@ -339,6 +343,14 @@ class Tracker:
             self.landmarks.reset()
         if self.previous is not None:
             self._recent_f.extend(float(f) for f in recent_scores)
+        if skin_state is not None:
+            self.segmenter.adaptive.restore(*skin_state)
+
+    def skin_state(self) -> tuple | None:
+        """The session's adapted skin colour now: (updates, (U, V) mean (2,), second moment (2, 2)) of
+        :meth:`~handtrack_cli.observe.skin_adapt.AdaptiveSkin.moments`; None when the skin does not adapt
+        (``adapt.enabled`` false)."""
+        return self.segmenter.adaptive.moments() if self.cfg.adapt.enabled else None
 
     def hand_centre(self, keypoints: np.ndarray) -> np.ndarray:
         """(3,) the centre of a hand's keypoints (21, 3), metres."""
@@ -354,7 +366,13 @@ class Tracker:
 
     def track(self, frame: Frame, load_s: float = 0.0) -> FrameResult:
         """Estimate the pose of ``frame``; never raises for a frame without a hand. What was seen of the
-        frame before its search is left in ``last_sighting`` (None: no hand found)."""
+        frame before its search is left in ``last_sighting`` (None: no hand found). The result carries the
+        adapted skin colour after the frame (``skin_state``)."""
+        result = self._track(frame, load_s)
+        result.skin_state = self.skin_state()
+        return result
+
+    def _track(self, frame: Frame, load_s: float) -> FrameResult:
         t_start = time.perf_counter()
         self.evaluator.clock.reset()
         prev_kp = self._previous_keypoints()
@@ -408,8 +426,9 @@ class Tracker:
                 back = self._search(sight, self._previous_keypoints(), {}, t_start, forward_pose=row.pose)
                 spent = back.timing["total"]
                 timing = {**row.timing, "backward": spent, "total": row.timing.get("total", 0.0) + spent}
-                if np.isfinite(back.pose).all():
-                    out.append((dataclasses.replace(back, status=row.status, timing=timing), self.last_observation))
+                if np.isfinite(back.pose).all():  # (the skin colour after the frame is the forward pass's)
+                    out.append((dataclasses.replace(back, status=row.status, timing=timing,
+                                                    skin_state=row.skin_state), self.last_observation))
                 else:
                     out.append((dataclasses.replace(row, timing=timing), None))
         finally:
@@ -733,7 +752,8 @@ class ResumePlan:
     """How a resumed run goes on from the rows already written (:func:`plan_resume`).
 
     ``keep``: the rows it keeps (:func:`resumable_rows`; the rest are tracked again); ``last_frame``: the
-    frame index of the last row kept (None: none); ``state``: (pose, pose before, recent scores F) for
+    frame index of the last row kept (None: none); ``state``: (pose, pose before, recent scores F, the
+    adapted skin colour after the last row kept, or None when the file does not store it) for
     :func:`track_session`'s ``resume``; ``learned``: (hand_estimate, last_frame) for
     :meth:`Tracker.restore_hand`, None when no row is kept.
     """
@@ -751,9 +771,11 @@ def plan_resume(done: Poses, track_again: bool = True) -> ResumePlan:
     done = done.head(keep)
     last, before, last_frame = resume_point(done)
     if last_frame is None:
-        return ResumePlan(keep, None, (last, before, []), None)
+        return ResumePlan(keep, None, (last, before, [], None), None)
     recent, estimate = resume_extras(done)
-    return ResumePlan(keep, last_frame, (last, before, recent), (estimate, last_frame))
+    skin = None if done.skin_updates is None else (int(done.skin_updates[-1]), done.skin_uv_mean[-1],
+                                                   done.skin_uv_second_moment[-1])
+    return ResumePlan(keep, last_frame, (last, before, recent, skin), (estimate, last_frame))
 
 
 def resume_extras(done: Poses) -> tuple[list[float], dict]:
@@ -777,8 +799,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                   on_result=None) -> list[FrameResult]:
     """Track ``frames`` (indices, in order) of ``session``; each row goes to ``writer`` as it is made.
 
-    ``resume`` = (pose, pose_before) of the rows already written (see
-    :meth:`Tracker.resume_from`). ``progress`` wraps the frame iterator
+    ``resume`` = (pose, pose before, recent scores F, skin state) of the rows already written
+    (:class:`ResumePlan`'s ``state``; see :meth:`Tracker.resume_from`). ``progress`` wraps the frame iterator
     (tqdm); ``on_bad_frame(BadFrame)`` is told of unreadable frames;
     ``on_result(FrameResult, Observation or None)`` of every row written, with
     the S_O its swarm fitted. With ``tracking.backward_frames``, the rows
@@ -799,11 +821,12 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
 
     def emit(result: FrameResult, observation: Observation | None) -> None:
         if writer is not None:
+            updates, mean, second = result.skin_state or (0, None, None)
             _append_whole(writer, PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
                                           result.energy, result.status, result.timing,
                                           result.swarm_hypotheses if save_swarm else None,
                                           result.swarm_scores if save_swarm else None,
-                                          result.landmarks_uv, result.landmarks_presence))
+                                          result.landmarks_uv, result.landmarks_presence, updates, mean, second))
         results.append(result)
         if on_result is not None:
             on_result(result, observation)
@@ -834,6 +857,7 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             if isinstance(item, BadFrame):
                 tracker.resume_from(None)
                 result = bad_frame_result(i, load_s)
+                result.skin_state = tracker.skin_state()  # unchanged: the frame was not seen
                 if on_bad_frame:
                     on_bad_frame(item)
             else:
