@@ -198,9 +198,12 @@ def test_segment_command_errors(tmp_path, capsys):
     assert "m.json" in capsys.readouterr().err
 
 
-def test_benchmark_reports_ms_per_frame():
-    b = benchmark_segment(repeats=2)
-    assert (b["width"], b["height"]) == (640, 480)
+def test_benchmark_reports_ms_per_frame_of_the_tracking_benchmarks_sequence(tmp_path):
+    """bench segment isolates the frames of the sequence bench track tracks (made under its root, rendered),
+    each given the previous centre, and reports ms per frame, overall and per stage."""
+    b = benchmark_segment(tmp_path, frames=3, passes=1)
+    assert (b["width"], b["height"], b["frames"]) == (640, 480, 3) and b["sequence"].startswith("wave-s11-")
+    assert (tmp_path / b["sequence"] / "session.json").exists()
     assert {"frame_ms", "preprocess_ms", "skin_ms", "isolate_ms"} <= set(b)
     assert all(b[k] > 0 for k in ("frame_ms", "preprocess_ms", "skin_ms", "isolate_ms"))
 

@@ -9,9 +9,8 @@ from typing import Sequence
 import numpy as np
 
 from ..camera import KINECT_V1, Intrinsics, Roi
-from ..config import SegmentConfig
 from ..model.hand import HandModel
-from ..observe.segment import Segmenter, synthetic_frame
+from ..observe.segment import Segmenter
 from ..observe.skin_model import SkinModel
 from ..pose import N_POSE, POSE_LOWER, POSE_UPPER, project_to_pose_space
 from ..render.depth import DepthRenderer
@@ -163,23 +162,34 @@ def benchmark_render(backends: Sequence[str] = BACKENDS, counts: Sequence[int] =
     return out
 
 
-def benchmark_segment(repeats: int = 30, width: int = 640, height: int = 480,
-                      cfg: SegmentConfig | None = None) -> dict:
-    """Milliseconds per frame of :meth:`Segmenter.observe` on :func:`synthetic_frame` (median of
-    ``repeats`` runs), overall and per stage."""
-    seg = Segmenter(SkinModel.load(), cfg or SegmentConfig())
-    frame, k = synthetic_frame(seg.skin_model, width, height)
-    seg.observe(frame, k)  # warm-up (LUT, OpenCV buffers)
+def benchmark_segment(root, frames: int = 40, passes: int = 3, cfg=None) -> dict:
+    """Milliseconds per frame of :meth:`Segmenter.observe` on the tracking benchmark's sequence (``wave``, seed
+    11, 640x480, Kinect noise: a rendered hand and forearm, the person's face and torso behind it beyond the
+    working range; made under ``root`` once, :func:`~handtrack_cli.bench.suites.make_sequence`), so the isolation's path is the one the
+    tracker takes on a hand: each of ``passes`` passes a fresh :class:`Segmenter` (``cfg``, default the
+    defaults) over the ``frames`` frames in order, each frame given the previous frame's centre as when
+    tracking. Median over all frames but each pass's first, overall and per stage."""
+    from ..config import Config
+    from ..io.session import Session
+    from .suites import make_sequence
+
+    cfg = cfg or Config()
+    session = Session(make_sequence(root, "wave", 11, 1.0, frames))
+    images = [session.read(i) for i in range(len(session))]
     totals, stages = [], {"preprocess": [], "skin": [], "isolate": []}
-    prev = None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        obs = seg.observe(frame, k, prev)
-        totals.append(time.perf_counter() - t)
-        prev = obs.centroid_m
-        for name in stages:
-            stages[name].append(obs.timing[name])
-    result = {"width": width, "height": height, "repeats": repeats,
-              "frame_ms": 1000.0 * float(np.median(totals))}
+    for counted in [False] + [True] * passes:  # a warm-up pass first (LUT, OpenCV buffers)
+        seg = Segmenter.from_config(cfg, SkinModel.from_config(cfg.skin))
+        prev = None
+        for k, frame in enumerate(images):
+            t = time.perf_counter()
+            obs = seg.observe(frame, session.intrinsics, prev)
+            elapsed = time.perf_counter() - t
+            prev = obs.centroid_m
+            if counted and k > 0:  # a first frame, with no previous centre, is a start
+                totals.append(elapsed)
+                for name in stages:
+                    stages[name].append(obs.timing.get(name, 0.0))
+    result = {"sequence": session.path.name, "width": session.size[0], "height": session.size[1],
+              "frames": len(images), "passes": passes, "frame_ms": 1000.0 * float(np.median(totals))}
     result.update({f"{name}_ms": 1000.0 * float(np.median(v)) for name, v in stages.items()})
     return result

@@ -25,6 +25,14 @@ markdown_option = click.option("--markdown", "markdown", type=click.Path(dir_oka
 json_option = click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 
 
+def _workdir(path: Path | None) -> Path:
+    return Path(path) if path else Path(tempfile.gettempdir()) / "handtrack-bench"
+
+
+workdir_option = click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
+                              help="Where the synthetic sequences are made and kept (default: $TMPDIR/handtrack-bench).")
+
+
 @click.group("bench")
 def bench_group():
     """Measure the speed of the pipeline's stages on this machine."""
@@ -100,22 +108,28 @@ def bench_kinematics(particles, as_json, markdown):
 
 
 @bench_group.command("segment")
-@click.option("--repeats", type=click.IntRange(1, 10000), default=30, show_default=True)
+@click.option("--frames", type=click.IntRange(2, 10000), default=40, show_default=True)
+@click.option("--repeats", type=click.IntRange(1, 1000), default=3, show_default=True,
+              help="Passes over the frames, each with a fresh segmenter.")
+@workdir_option
 @json_option
 @markdown_option
-def bench_segment(repeats, as_json, markdown):
-    """Hand detection and isolation: ms per 640x480 frame (target <= 10 ms)."""
+def bench_segment(frames, repeats, workdir, as_json, markdown):
+    """Hand detection and isolation: ms per 640x480 frame of the tracking benchmark's sequence, as when tracking
+    (target <= 10 ms)."""
     from ..bench.stages import benchmark_segment
 
-    r = benchmark_segment(repeats=repeats)
-    stages = ", ".join(f"{k[:-3]} {v:.2f} ms" for k, v in r.items() if k.endswith("_ms") and k != "frame_ms")
-    body = (f"| frame | {' | '.join(k[:-3] for k in r if k.endswith('_ms') and k != 'frame_ms')} |\n"
-            f"|---|{'---|' * (len([k for k in r if k.endswith('_ms')]) - 1)}\n"
-            f"| {r['frame_ms']:.2f} ms | "
-            + " | ".join(f"{v:.2f} ms" for k, v in r.items() if k.endswith("_ms") and k != "frame_ms") + " |")
+    r = benchmark_segment(_workdir(workdir), frames=frames, passes=repeats)
+    names = [k for k in r if k.endswith("_ms") and k != "frame_ms"]
+    stages = ", ".join(f"{k[:-3]} {r[k]:.2f} ms" for k in names)
+    body = (f"| frame | {' | '.join(k[:-3] for k in names)} |\n|---|{'---|' * len(names)}\n"
+            f"| {r['frame_ms']:.2f} ms | " + " | ".join(f"{r[k]:.2f} ms" for k in names) + " |")
+    about = (f"Sequence `{r['sequence']}` (the tracking benchmark's: a rendered hand and forearm, Kinect noise), "
+             f"{r['passes']} passes over its {r['frames']} frames, each frame "
+             "given the previous frame's centre as when tracking; median over the frames (each pass's first, a "
+             "start, not counted).\n\n")
     _publish(r, f"{r['width']}x{r['height']}: {r['frame_ms']:.2f} ms per frame ({stages})", as_json, markdown,
-             "segment", "Hand detection and isolation (`handtrack bench segment`)",
-             _machine_line() + f"Median of {repeats} synthetic 640x480 frames.\n\n" + body)
+             "segment", "Hand detection and isolation (`handtrack bench segment`)", _machine_line() + about + body)
 
 
 def _publish(result, text: str, as_json: bool, markdown: Path | None, section: str, title: str,
@@ -140,14 +154,6 @@ def _machine_line() -> str:
 
     m = machine_description()
     return f"Machine: {m['cpu']}, {m['cores']} cores, {m['system']}, Python {m['python']}.\n\n"
-
-
-def _workdir(path: Path | None) -> Path:
-    return Path(path) if path else Path(tempfile.gettempdir()) / "handtrack-bench"
-
-
-workdir_option = click.option("--workdir", type=click.Path(file_okay=False, path_type=Path),
-                              help="Where the synthetic sequences are made and kept (default: $TMPDIR/handtrack-bench).")
 
 
 @bench_group.command("track")
@@ -373,7 +379,7 @@ def bench_observe(suite, sequence_names, no_depth_track, frames, budget, no_trac
 def bench_all(ctx, markdown):
     """Every speed benchmark (render, kinematics, segment, track) into one Markdown file (`make bench`)."""
     ctx.invoke(bench_kinematics, particles=(16, 64, 256), as_json=False, markdown=markdown)
-    ctx.invoke(bench_segment, repeats=30, as_json=False, markdown=markdown)
+    ctx.invoke(bench_segment, frames=40, repeats=3, workdir=None, as_json=False, markdown=markdown)
     ctx.invoke(bench_track, frames=40, budgets=("default", "reference"), workers=(1, 2), workdir=None,
                config_path=None, as_json=False, markdown=markdown)
     ctx.invoke(bench_render, gl="both", tile=None, passes=20, as_json=False, config_path=None, markdown=markdown)
