@@ -163,12 +163,15 @@ def benchmark_render(backends: Sequence[str] = BACKENDS, counts: Sequence[int] =
 
 
 def benchmark_segment(root, frames: int = 40, passes: int = 3, cfg=None) -> dict:
-    """Milliseconds per frame of :meth:`Segmenter.observe` on the tracking benchmark's sequence (``wave``, seed
-    11, 640x480, Kinect noise: a rendered hand and forearm, the person's face and torso behind it beyond the
-    working range; made under ``root`` once, :func:`~handtrack_cli.bench.suites.make_sequence`), so the isolation's path is the one the
-    tracker takes on a hand: each of ``passes`` passes a fresh :class:`Segmenter` (``cfg``, default the
-    defaults) over the ``frames`` frames in order, each frame given the previous frame's centre as when
-    tracking. Median over all frames but each pass's first, overall and per stage."""
+    """Milliseconds per frame of :meth:`Segmenter.observe` on the tracking benchmark's sequence.
+
+    The sequence is ``wave``, seed 11, 640x480, Kinect noise: a rendered hand and forearm, the person's face
+    and torso behind it beyond the working range; made under ``root`` once
+    (:func:`~handtrack_cli.bench.suites.make_sequence`), so the isolation takes the tracker's path on a hand.
+    Each of ``passes`` passes runs a fresh :class:`Segmenter` (``cfg``, default the defaults) over the
+    ``frames`` frames in order, each frame given the previous frame's centre as when tracking. Median over all
+    frames but each pass's first, overall and per stage.
+    """
     from ..config import Config
     from ..io.session import Session
     from .suites import make_sequence

@@ -97,7 +97,9 @@ class AdaptiveSkin:
     def moments(self) -> tuple[int, np.ndarray | None, np.ndarray | None]:
         """The whole of what the frames seen so far taught it, as ``poses.h5`` stores it (``skin/*``):
         (updates, the session's (U, V) mean (2,), its second moment E[c c^T] (2, 2)), None before any update."""
-        return self.updates, self._m1, self._m2
+        if self._m1 is None:
+            return self.updates, None, None
+        return self.updates, self._m1.copy(), self._m2.copy()  # copies: rows held back keep their own
 
     def restore(self, updates: int, mean: np.ndarray | None, second_moment: np.ndarray | None) -> None:
         """Go on from :meth:`moments` of an earlier run (``--resume``): the same model, to the bit."""
