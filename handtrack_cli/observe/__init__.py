@@ -12,7 +12,6 @@ from .segment import (
     colours_of_class,
     median_filtered,
     robust_centre,
-    synthetic_frame,
 )
 from .skin_adapt import AdaptiveSkin, trimmed_gaussian
 from .skin_model import (
@@ -84,7 +83,6 @@ __all__ = [
     "robust_centre",
     "skin_components",
     "skin_sets",
-    "synthetic_frame",
     "train",
     "uv_index",
 ]

@@ -48,14 +48,14 @@ import cv2
 import numpy as np
 
 from .._reductions import column_medians
-from ..camera import KINECT_V1, Intrinsics
+from ..camera import Intrinsics
 from ..config import AdaptConfig, CandidateConfig, SegmentConfig
 from ..io.session import Frame
 from ..timing import StageTimer
 from .components import hysteresis, skin_components
 from .hand_candidate import hand_candidate
 from .skin_adapt import AdaptiveSkin
-from .skin_model import SKIN_STRONG, SKIN_WEAK, SkinModel
+from .skin_model import SkinModel
 
 _AREA, _LEFT, _TOP, _WIDTH, _HEIGHT = (cv2.CC_STAT_AREA, cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
                                        cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
@@ -359,30 +359,3 @@ def colours_of_class(model: SkinModel, cls: int, step: int = 4) -> np.ndarray:
     g = np.arange(0, 256, step, dtype=np.uint8)
     cube = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 1, 3)
     return cube[model.classify(cube)[:, 0] == cls, 0]
-
-
-def synthetic_frame(model: SkinModel | None = None, width: int = 640, height: int = 480, seed: int = 0
-                    ) -> tuple[Frame, Intrinsics]:
-    """A test scene (RGB-D frame and intrinsics): a hand-sized strong-skin ellipse with a weak rim
-    at 0.6 m, a smaller face disc at 1.2 m, a background of non-skin patches at 1.5 m and 5 %
-    depth holes."""
-    model = model or SkinModel.load()
-    rng = np.random.default_rng(seed)
-    strong, weak, non = (colours_of_class(model, c) for c in (SKIN_STRONG, SKIN_WEAK, 0))
-    # Background: 16 x 16 patches of non-skin colours (a median filter keeps patches, unlike pixel noise).
-    patches = non[rng.integers(0, len(non), ((height + 15) // 16, (width + 15) // 16))]
-    rgb = np.repeat(np.repeat(patches, 16, axis=0), 16, axis=1)[:height, :width].copy()
-    depth = np.full((height, width), 1500, dtype=np.uint16)
-    s = width / 640
-    hand = np.zeros((height, width), np.uint8)
-    cv2.ellipse(hand, (int(250 * s), int(260 * s)), (int(70 * s), int(100 * s)), 20, 0, 360, 1, -1)
-    rim = cv2.dilate(hand, np.ones((7, 7), np.uint8)).astype(bool) & ~hand.astype(bool)
-    face = np.zeros((height, width), np.uint8)
-    cv2.circle(face, (int(480 * s), int(150 * s)), int(45 * s), 1, -1)
-    rgb[hand.astype(bool) | face.astype(bool)] = strong[len(strong) // 2]
-    rgb[rim] = weak[len(weak) // 2]
-    depth[hand.astype(bool) | rim] = 600
-    depth[face.astype(bool)] = 1200
-    depth[rng.random((height, width)) < 0.05] = 0
-    k = Intrinsics(KINECT_V1.fx * s, KINECT_V1.fy * s, (width - 1) / 2, (height - 1) / 2)
-    return Frame(0, np.ascontiguousarray(rgb), depth), k
