@@ -205,7 +205,7 @@ def rendered_run(root, frames: int = 12, truth: bool = True):
     attrs = {"config": Config().to_json(), "skin_model": skin.to_json(), "hand_model": json.dumps(model.to_dict()),
              "session": str(session)}
     stages = ("load", "skin", "render", "optimise", "total")
-    with PosesWriter(root / "poses.h5", stages, attrs, landmarks=True) as pw:
+    with PosesWriter(root / "poses.h5", stages, attrs, landmarks=True, skin=True) as pw:
         for i, p in enumerate(poses):
             status = 2 if i == 0 else 1 if i == 5 else 0
             total = 3.0 if i == 0 else 0.1 + 0.01 * (i % 3)
@@ -219,7 +219,9 @@ def rendered_run(root, frames: int = 12, truth: bool = True):
             pw.append(PoseRow(i, est.astype(np.float32), kp.astype(np.float32), 0.1 + 0.01 * i,
                               np.zeros(3, np.float32), status, timing,
                               landmarks_uv=None if status == 1 else K.project(true_kp[i]).astype(np.float32),
-                              landmarks_presence=np.nan if status == 1 else 0.9))
+                              landmarks_presence=np.nan if status == 1 else 0.9,
+                              skin_updates=i, skin_uv_mean=np.array([110.0 + i, 150.0]),
+                              skin_uv_second_moment=np.outer([110.0 + i, 150.0], [110.0 + i, 150.0]) + 4 * np.eye(2)))
     check_format("session", session)
     check_format("poses", root / "poses.h5")
     return root / "poses.h5", session
@@ -268,6 +270,12 @@ def test_report_sets_the_fit_against_the_stored_landmarks(rendered):
     assert "plot-landmarks" in page.figures
     text = " ".join(page.text)
     assert "fit against landmarks" in text and "over 11 frames" in text
+
+
+def test_report_plots_the_adapted_skin_colour_stored_in_the_rows(rendered):
+    """A poses.h5 with the skin datasets (skin/*) gets a plot of the adapted skin colour."""
+    out, _ = rendered
+    assert "plot-skin" in parse(out).figures
 
 
 def test_landmark_offsets_are_the_median_pixel_distance():

@@ -17,6 +17,8 @@ base64, and there is no script. In reading order it shows:
 * the **score and status** per frame; with the landmark network's answer
   stored in poses.h5 and the session's camera, the fitted model **against
   the landmarks** per frame (a second opinion that needs no ground truth);
+  with the adapted skin colour stored in poses.h5, the **skin colour** the
+  session's skin model adapted to per frame against the prior's;
   the **keypoint trajectories** (wrist
   and fingertips, x y z in the camera frame over time, the ground truth
   dashed), the **time** per frame per stage with the initialisation frames
@@ -226,6 +228,35 @@ def plot_landmark_offsets(frame_index: np.ndarray, offsets_px: np.ndarray, prese
     pres.set_ylabel("presence")
     pres.set_xlabel("frame")
     pres.grid(True, alpha=0.3)
+    return figure_png(fig)
+
+
+def plot_skin_colour(frame_index: np.ndarray, updates: np.ndarray, uv_mean: np.ndarray, second_moment: np.ndarray,
+                     prior_mean=None) -> bytes:
+    """The session's adapted skin colour per frame (``skin/*`` of poses.h5): the U and V means (N, 2), 8-bit
+    units, each with a band of one standard deviation (from the second moments (N, 2, 2)), the prior model's
+    mean (2,) dashed, above the count of frames adapted to (N,)."""
+    plt = pyplot()
+    fig, (ax, count) = plt.subplots(2, 1, figsize=(9, 3.8), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    frame_index = np.asarray(frame_index)
+    mean = np.asarray(uv_mean, dtype=np.float64)
+    var = np.diagonal(np.asarray(second_moment, dtype=np.float64), axis1=1, axis2=2) - mean ** 2
+    std = np.sqrt(np.clip(var, 0.0, None))
+    for c, (name, colour) in enumerate((("U", "#1f77b4"), ("V", "#d62728"))):
+        ax.plot(frame_index, mean[:, c], lw=1, color=colour, label=f"adapted {name}")
+        ax.fill_between(frame_index, mean[:, c] - std[:, c], mean[:, c] + std[:, c], color=colour, alpha=0.15,
+                        lw=0)
+        if prior_mean is not None:
+            ax.axhline(float(prior_mean[c]), color=colour, lw=1, ls="--", label=f"prior {name}")
+    ax.set_ylabel("U, V (8-bit)")
+    ax.set_title("skin colour adapted to the session")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    count.plot(frame_index, updates, lw=1, color="#7f7f7f")
+    count.set_ylim(bottom=0)
+    count.set_ylabel("frames")
+    count.set_xlabel("frame")
+    count.grid(True, alpha=0.3)
     return figure_png(fig)
 
 
@@ -445,6 +476,15 @@ def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth 
                           "Median distance between the fitted keypoints' projection and the landmarks the "
                           "network found (poses.h5), and its presence score: a second opinion without ground "
                           "truth. A jump: they disagree (either may be wrong)."))
+    if poses.skin_updates is not None and (poses.skin_updates > 0).any():
+        prior = _json_attr(poses, "skin_model")
+        prior_mean = prior.get("mean") if isinstance(prior, dict) else None
+        plots.append(Plot("skin", "Adapted skin colour",
+                          plot_skin_colour(poses.frame_index, poses.skin_updates, poses.skin_uv_mean,
+                                           poses.skin_uv_second_moment, prior_mean),
+                          "The hand's mean U and V after each frame (poses.h5 skin/*; band: one standard "
+                          "deviation), the prior's dashed, and the frames adapted to. A drift: the light or the "
+                          "white balance changed; no line yet: no hand found."))
     if len(poses):
         plots.append(Plot("trajectories", "Keypoint trajectories",
                           plot_trajectories(poses.frame_index, poses.keypoints, poses.status,
@@ -879,7 +919,7 @@ def render_html(title: str, plots: list[Plot], summary: list[tuple[str, str]], c
     parts += [_plot(by_key[k]) for k in ACCURACY_PLOTS if k in by_key]
     parts.append("</section>")
     for heading, keys in (("Score and status", ("score",)), ("Against the landmarks", ("landmarks",)),
-                          ("Keypoint trajectories", ("trajectories",)),
+                          ("Adapted skin colour", ("skin",)), ("Keypoint trajectories", ("trajectories",)),
                           ("Time", ("timing", "modules", "phases"))):
         shown = [by_key[k] for k in keys if k in by_key]
         if len(shown) == 1:
