@@ -25,17 +25,21 @@ def tracking_markdown(result: dict) -> str:
     lines = [f"Sequence `{result['sequence']}` ({result['frames']} frames, 640x480, Kinect noise). Machine: "
              f"{m.get('cpu')}, {m.get('cores')} cores; OpenGL backend {result['backend']}. Steady state: the "
              "first (initialisation) frame excluded; ms per frame per stage. *Backward*: the start-up's "
-             "backward pass (`tracking.backward_frames`) spread over the frames; *forward*: frames/s without it "
-             "(a long recording's speed).", "",
-             "| budget | workers | frames/s | forward frames/s | mean error (mm) | total | backward | render | "
-             "objective | kinematics | optimise | segment (pre+skin+isolate) | landmarks |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "backward pass (`tracking.backward_frames`) spread over the frames; *forward*: frames/s without it; "
+             "*after start-up*: the forward pass over the frames after the start-up (the first frame and those "
+             "the hand's side and size were learned on, frames 0 to N - 1), the speed a long recording approaches.",
+             "",
+             "| budget | workers | frames/s | forward frames/s | after start-up frames/s (N) | mean error (mm) | "
+             "total | backward | render | objective | kinematics | optimise | segment (pre+skin+isolate) | "
+             "landmarks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["runs"]:
         s = r["stage_ms"]
         seg = s.get("preprocess", 0) + s.get("skin", 0) + s.get("isolate", 0)
         forward = s.get("total", 0) - s.get("backward", 0)
         lines.append(f"| {_budget_label(r['budget'])} | {r['workers']} | {r['fps']:.2f} | "
-                     f"{1000.0 / forward if forward > 0 else 0.0:.2f} | {_fmt(r['mean_mm'])} | "
+                     f"{1000.0 / forward if forward > 0 else 0.0:.2f} | {_fmt(r.get('after_startup_fps'), 2)} "
+                     f"({r.get('startup_frames', 1)}) | {_fmt(r['mean_mm'])} | "
                      f"{s.get('total', 0):.1f} | {s.get('backward', 0):.1f} | {s.get('render', 0):.1f} | "
                      f"{s.get('objective', 0):.1f} | {s.get('kinematics', 0):.1f} | {s.get('optimise', 0):.1f} | "
                      f"{seg:.1f} | {s.get('landmarks', 0):.1f} |")

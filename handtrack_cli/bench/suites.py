@@ -48,6 +48,8 @@ class Run:
     success_20mm: float | None
     fps: float  # steady state: frames after the first, from the per-frame total time
     stage_ms: dict[str, float]
+    startup_frames: int = 1  # the start-up: frames up to the last one the hand was learned on (side, size)
+    after_startup_fps: float | None = None  # the forward pass over the frames after it (a long recording's speed)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -67,10 +69,12 @@ def make_sequence(root: Path, motion: str, seed: int, hand_scale: float, frames:
 def track_and_score(session_dir: Path, cfg: Config, motion: str = "", seed: int = 0, hand_scale: float = 1.0,
                     budget: str = "") -> Run:
     """Track a whole synthetic session in memory and score it against its ground truth."""
-    from ..track.tracker import track_session
+    from ..track.tracker import Tracker, track_session
 
     s = Session(session_dir)
-    results = track_session(s, cfg, range(len(s)))
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        results = track_session(s, cfg, range(len(s)), tracker=tracker)
+        startup = startup_frames(tracker.hand_estimate)
     gt = read_ground_truth(s.ground_truth_path)
     idx = np.array([r.frame_index for r in results])
     kp = np.stack([r.keypoints for r in results])
@@ -80,10 +84,23 @@ def track_and_score(session_dir: Path, cfg: Config, motion: str = "", seed: int 
     steady = results[1:] or results
     stage_ms = {k: 1000.0 * float(np.mean([r.timing.get(k, 0.0) for r in steady])) for k in stages}
     curve = dict(zip((float(t) for t in ev.thresholds_mm), ev.success))
+    after = [r.timing.get("total", 0.0) - r.timing.get("backward", 0.0) for r in results if r.frame_index >= startup]
     return Run(motion=motion, seed=seed, hand_scale=hand_scale, budget=budget, workers=cfg.tracking.workers,
                frames=len(results), mean_mm=ev.mean_mm, fingertip_mean_mm=ev.fingertip_mean_mm,
                success_20mm=curve.get(20.0), fps=1000.0 / stage_ms["total"] if stage_ms.get("total") else 0.0,
-               stage_ms=stage_ms)
+               stage_ms=stage_ms, startup_frames=startup,
+               after_startup_fps=1.0 / float(np.mean(after)) if after and np.mean(after) > 0 else None)
+
+
+def startup_frames(hand_estimate: dict) -> int:
+    """Frames of a run's start-up: the first frame and every one up to the last the tracker learned the hand on
+    (its side, a scale estimate, the scale's refinement by the depth; ``Tracker.hand_estimate``). A long
+    recording pays them once, as it pays the start's backward pass."""
+    frames = [0, hand_estimate.get("handedness_frame", 0)]
+    frames += [int(f) for f, _ in hand_estimate.get("scale_history", [])]
+    if hand_estimate.get("scale_refined"):
+        frames.append(int(hand_estimate["scale_refined"][0]))
+    return max(int(f) for f in frames) + 1
 
 
 def _budget_config(base: Config, budget: str, workers: int, hand_scale: float = 1.0) -> Config:
