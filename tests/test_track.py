@@ -216,10 +216,11 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
     assert resumed.attrs["config"] == part.attrs["config"]
 
 
-def _first_rows(done, k: int, path: Path) -> Path:
-    """The first k rows of ``done`` written by PosesWriter into a new file ``path``."""
+def _first_rows(done, k: int, path: Path, skin: bool = True) -> Path:
+    """The first k rows of ``done`` written by PosesWriter into a new file ``path`` (``skin`` False: without the
+    skin datasets, as before 0.8.4)."""
     attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
-    with PosesWriter(path, STAGES, attrs, landmarks=True, skin=True) as w:
+    with PosesWriter(path, STAGES, attrs, landmarks=True, skin=skin) as w:
         for i in range(k):
             w.append(PoseRow(int(done.frame_index[i]), done.poses[i], done.keypoints[i], float(done.score[i]),
                              done.energy[i], int(done.status[i]), {s: float(done.timing[s][i]) for s in STAGES},
@@ -268,6 +269,20 @@ def test_resume_keeps_the_rows_whose_history_no_backward_pass_changed(long_windo
     assert np.array_equal(resumed.timing["total"][:kept], done.timing["total"][:kept])  # kept rows untouched
     assert kept == k or not np.array_equal(resumed.timing["total"][:k], done.timing["total"][:k])
 
+
+
+def test_a_file_without_the_skin_datasets_resumes_without_them(long_window2, short_window, tmp_path):
+    """A file written before poses.h5 stored the adapted skin colour resumes as it did then: its kept rows are
+    untouched, the rest tracked, the skin learned again, and the file keeps to its own datasets."""
+    session, full = long_window2
+    done = read_poses(full)
+    cut = _first_rows(done, 12, tmp_path / "old.h5", skin=False)
+    assert main(["-q", "track", str(session), "-o", str(cut), "--workers", "1", "--resume",
+                 "--config", str(short_window)]) == 0
+    check_format("poses", cut)
+    resumed = read_poses(cut)
+    assert len(resumed) == len(done) and resumed.skin_updates is None
+    assert np.array_equal(resumed.poses[:12], done.poses[:12], equal_nan=True)
 
 def test_resume_of_a_complete_file_adds_nothing(session, full, tmp_path):
     copy = tmp_path / "complete.h5"
