@@ -24,7 +24,7 @@ from conftest import REPO, check_format
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
 from handtrack_cli.errors import FormatError
-from handtrack_cli.io import PoseRow, PosesWriter, read_ground_truth, read_poses
+from handtrack_cli.io import PosesWriter, read_ground_truth, read_poses
 from handtrack_cli.track import STAGES, Objective
 
 FRAMES = 6
@@ -222,11 +222,7 @@ def _first_rows(done, k: int, path: Path, skin: bool = True) -> Path:
     attrs = {key: done.attrs[key] for key in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
     with PosesWriter(path, STAGES, attrs, landmarks=True, skin=skin) as w:
         for i in range(k):
-            w.append(PoseRow(int(done.frame_index[i]), done.poses[i], done.keypoints[i], float(done.score[i]),
-                             done.energy[i], int(done.status[i]), {s: float(done.timing[s][i]) for s in STAGES},
-                             landmarks_uv=done.landmarks_uv[i], landmarks_presence=float(done.landmarks_presence[i]),
-                             skin_updates=int(done.skin_updates[i]), skin_uv_mean=done.skin_uv_mean[i],
-                             skin_uv_second_moment=done.skin_uv_second_moment[i]))
+            w.append(done.row(i))
     return path
 
 

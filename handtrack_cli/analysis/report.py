@@ -727,11 +727,6 @@ def recorded_config(poses: Poses) -> Config | None:
         return None
 
 
-def run_min_presence(poses: Poses) -> float:
-    """The run's ``landmarks.min_presence`` (the default when its configuration does not parse)."""
-    return (recorded_config(poses) or Config()).landmarks.min_presence
-
-
 def config_toml(poses: Poses) -> str | None:
     """The run's configuration as commented TOML (:func:`~handtrack_cli.config.to_toml`); None when the
     ``config`` attribute is not a configuration this version reads."""
@@ -954,8 +949,10 @@ def build_report(poses: Poses, title: str, evaluation: Evaluation | None = None,
     """The whole HTML page for a tracking result and, if given, its evaluation against ground truth
     (``truth``: the ground truth itself, for the per-keypoint plots), its :func:`frame_pictures` and the
     session's camera ``intrinsics`` (the fitted model against the stored landmarks)."""
-    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics, run_min_presence(poses))
+    cfg = recorded_config(poses)
+    offsets = None if intrinsics is None else landmark_offsets_px(poses, intrinsics,
+                                                                  (cfg or Config()).landmarks.min_presence)
     return render_html(title, build_plots(poses, evaluation, truth, offsets),
                        summary_rows(poses, evaluation, truth_path, session_path, offsets), config_rows(poses),
-                       joint_rows(evaluation), pictures, config_toml(poses), hand_model_rows(poses),
+                       joint_rows(evaluation), pictures, None if cfg is None else to_toml(cfg), hand_model_rows(poses),
                        skin_model_rows(poses), subtitle, has_truth=evaluation is not None)

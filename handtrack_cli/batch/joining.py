@@ -17,10 +17,8 @@ import json
 import os
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import FormatError
-from ..io import PoseRow, PosesWriter, read_poses
+from ..io import PosesWriter, read_poses
 from ..track import STAGES
 from .manifest import ChunkEntry
 
@@ -43,16 +41,8 @@ def join_chunks(chunk_files: list[Path], chunks: list[ChunkEntry], output: str |
             if [int(poses.frame_index[i]) for i in keep] != list(range(chunk.first, chunk.end)):
                 raise FormatError(f"chunk holds frames {poses.frame_index[keep[:1]]}.. , want "
                                   f"{chunk.first}..{chunk.end - 1}", path)
-            marks, skin = poses.landmarks_uv is not None, poses.skin_updates is not None
             for i in keep:
-                writer.append(PoseRow(int(poses.frame_index[i]), poses.poses[i], poses.keypoints[i],
-                                      float(poses.score[i]), poses.energy[i], int(poses.status[i]),
-                                      {s: float(poses.timing[s][i]) for s in STAGES if s in poses.timing},
-                                      landmarks_uv=poses.landmarks_uv[i] if marks else None,
-                                      landmarks_presence=float(poses.landmarks_presence[i]) if marks else np.nan,
-                                      skin_updates=int(poses.skin_updates[i]) if skin else 0,
-                                      skin_uv_mean=poses.skin_uv_mean[i] if skin else None,
-                                      skin_uv_second_moment=poses.skin_uv_second_moment[i] if skin else None))
+                writer.append(poses.row(i))
                 rows += 1
     os.replace(part, output)
     return rows

@@ -248,6 +248,19 @@ class Poses:
     def config(self) -> dict:
         return json.loads(self.attrs.get("config", "{}"))
 
+    def row(self, i: int) -> PoseRow:
+        """Row ``i`` as a :class:`PoseRow` (to write it into another file): every dataset the file has, its
+        timings included."""
+        marks, skin = self.landmarks_uv is not None, self.skin_updates is not None
+        return PoseRow(int(self.frame_index[i]), self.poses[i], self.keypoints[i], float(self.score[i]), self.energy[i],
+                       int(self.status[i]), {s: float(t[i]) for s, t in self.timing.items()},
+                       None if self.swarm_hypotheses is None else self.swarm_hypotheses[i],
+                       None if self.swarm_scores is None else self.swarm_scores[i],
+                       self.landmarks_uv[i] if marks else None,
+                       float(self.landmarks_presence[i]) if marks else float("nan"),
+                       int(self.skin_updates[i]) if skin else 0, self.skin_uv_mean[i] if skin else None,
+                       self.skin_uv_second_moment[i] if skin else None)
+
     def head(self, n: int) -> "Poses":
         """The first ``n`` rows (the same attributes)."""
         cut = lambda a: None if a is None else a[:n]  # noqa: E731

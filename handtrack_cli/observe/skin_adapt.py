@@ -84,15 +84,14 @@ class AdaptiveSkin:
         self._m1: np.ndarray | None = None  # session estimate: E[c] (2,)
         self._m2: np.ndarray | None = None  # E[c c^T] (2, 2)
         self.model = prior
-        self._adapted_once = False  # whether classify blends the adapted model in
 
     def reset(self) -> None:
         """Forget the session's estimate (back to the prior)."""
-        self.updates, self._m1, self._m2, self.model, self._adapted_once = 0, None, None, self.prior, False
+        self.updates, self._m1, self._m2, self.model = 0, None, None, self.prior
 
     def state(self) -> tuple:
         """What the frames seen so far taught it: (updates, first and second moments, model, adapted once)."""
-        return self.updates, self._m1, self._m2, self.model, self._adapted_once
+        return self.updates, self._m1, self._m2, self.model, self.updates > 0
 
     def moments(self) -> tuple[int, np.ndarray | None, np.ndarray | None]:
         """The whole of what the frames seen so far taught it, as ``poses.h5`` stores it (``skin/*``):
@@ -110,7 +109,6 @@ class AdaptiveSkin:
         self._m1 = np.array(mean, dtype=np.float64).reshape(2)
         self._m2 = np.array(second_moment, dtype=np.float64).reshape(2, 2)
         self.model = self._adapted()
-        self._adapted_once = True
 
     def update(self, rgb: np.ndarray, hand_mask: np.ndarray) -> bool:
         """Adapt to the colours of ``rgb`` under ``hand_mask``; returns whether the model changed."""
@@ -139,7 +137,6 @@ class AdaptiveSkin:
             self._m2 = (1 - rate) * self._m2 + rate * m2
         self.updates += 1
         self.model = self._adapted()
-        self._adapted_once = True
         return True
 
     def _adapted(self) -> SkinModel:
@@ -153,7 +150,7 @@ class AdaptiveSkin:
     def classify(self, rgb: np.ndarray) -> np.ndarray:
         """(H, W) uint8 classes of ``rgb`` (H, W, 3) uint8: the stronger of the prior's and the adapted
         model's class per pixel (the prior's alone before any update)."""
-        if not self._adapted_once:
+        if self.updates == 0:  # no frame adapted it yet
             return self.prior.classify(rgb)
         u, v = rgb_to_uv(rgb)
         return np.maximum(self.prior.classify_index(index_of_uv(u, v)), self.model.classify_uv(u, v))

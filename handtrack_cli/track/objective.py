@@ -34,13 +34,17 @@ class TiledObservation:
     """The observation O = (S_O, D_O) on the tile grid of ``roi``.
 
     ``depth_mm`` (th, tw) float32 D_O, 0 = none; ``mask`` (th, tw) bool S_O;
-    ``in_range`` (th, tw) bool: D_O inside the tracking range.
+    ``in_range`` (th, tw) bool: D_O inside the tracking range; ``no_depth``
+    (th, tw) bool: D_O = 0; ``mask_pixels`` |S_O| (the last two once per
+    frame, for every generation's :meth:`Objective.accumulators`).
     """
 
     roi: Roi
     depth_mm: np.ndarray
     mask: np.ndarray
     in_range: np.ndarray
+    no_depth: np.ndarray
+    mask_pixels: float
 
 
 class Objective:
@@ -60,7 +64,8 @@ class Objective:
         tw, th = tile
         d = roi.resample(np.asarray(depth_mm, dtype=np.float32), tw, th, fill=0.0)
         m = roi.resample(np.asarray(mask, dtype=bool), tw, th, fill=False)
-        return TiledObservation(roi=roi, depth_mm=d, mask=m, in_range=(d >= self.z_min_mm) & (d <= self.z_max_mm))
+        return TiledObservation(roi=roi, depth_mm=d, mask=m, in_range=(d >= self.z_min_mm) & (d <= self.z_max_mm),
+                                no_depth=d == 0, mask_pixels=float(np.count_nonzero(m)))
 
     def accumulators(self, rendered_m: np.ndarray, obs: TiledObservation) -> np.ndarray:
         """(P, 3) float64 A_delta (mm), A_or, A_and (pixels) of eqs. 3.27-3.29.
@@ -74,12 +79,12 @@ class Objective:
         diff = np.abs(np.subtract(obs.depth_mm, d_r, out=d_r), out=d_r)  # |D_O - D_R|, in D_R's buffer
         near = diff < np.float32(c.tau_m1_mm)  # ... and near an in-range D_O, or no D_O at all
         near &= obs.in_range
-        near |= obs.depth_mm == 0
+        near |= obs.no_depth
         d_m &= near
         a_delta = np.minimum(diff, np.float32(c.tau_m2_mm), out=diff).sum(axis=(1, 2), dtype=np.float64)
         a_and = (d_m & obs.mask).sum(axis=(1, 2), dtype=np.float64)
         # |S_O or D_M| = |S_O| + |D_M| - |S_O and D_M|: whole pixel counts, exact in float64
-        a_or = float(np.count_nonzero(obs.mask)) + d_m.sum(axis=(1, 2), dtype=np.float64) - a_and
+        a_or = obs.mask_pixels + d_m.sum(axis=(1, 2), dtype=np.float64) - a_and
         out = np.empty((len(a_delta), 3))
         out[:, 0], out[:, 1], out[:, 2] = a_delta, a_or, a_and
         return out
