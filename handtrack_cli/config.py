@@ -138,7 +138,8 @@ class HandConfig:
                                 "(landmarks.scale_frames; recorded in poses.h5's hand_model); needs "
                                 "landmarks.enabled, else hand_scale is used as given", default=True)
     handedness: str = _doc("'right', 'left' (mirrored) or 'auto': the tracker takes the landmark network's "
-                           "handedness (right without landmarks and everywhere else)", default="auto")
+                           "handedness (without colour: the depth fits' vote, landmarks.depth_handedness_frames; right without "
+                           "landmarks and everywhere else)", default="auto")
     thumb_scale: float = _doc("length scale of the thumb's segments", default=1.0)
     index_scale: float = _doc("length scale of the index finger's segments", default=1.0)
     middle_scale: float = _doc("length scale of the middle finger's segments", default=1.0)
@@ -267,6 +268,16 @@ class LandmarksConfig:
                                "(on the robust suite's frames, background blacked out: at 0.75, 74 % found, 19 "
                                "of 134 more than 25 px off, 2 within 15 px rejected; at 0.65, 30 off)",
                                default=0.75)
+    depth_picture: bool = _doc("on frames without colour (depth-only sessions) the network sees the depth surface "
+                               "shaded as if lit from the camera, the background beyond the hand's range black "
+                               "(landmarks.depth_picture); false = no landmarks without colour (before 0.9.0: the "
+                               "blob's orientations start the search)", default=True)
+    depth_handedness_frames: int = _doc("with hand.handedness = auto and no colour, the network's handedness is not "
+                                        "used (on the depth picture it was right on 48-60 % of the robust suite's "
+                                        "frames); the side is the majority vote of this many frames' depth fits "
+                                        "instead: the right and the left model fitted to the lifted landmarks, the "
+                                        "lower RMS the frame's vote (81 % of the votes right on frames 0-27, 10 of "
+                                        "12 sequences); 0 = right", default=3)
     crop_scale: float = _doc("side of the square crop fed to the network, times the hand's extent", default=1.8)
     blackout: bool = _doc("the network sees only the hand: pixels off the hand mask (dilated by blackout_margin) "
                           "are blacked out in its crops (a skin-coloured ball beside the hand is otherwise read "
@@ -473,6 +484,7 @@ def _validate(cfg: Config) -> Config:
         (bool(cfg.landmarks.articulations()) and set(cfg.landmarks.articulations()) <= set(NAMED_POSES),
          "landmarks.blob_articulations", f"must name poses of {', '.join(NAMED_POSES)}"),
         (cfg.landmarks.scale_frames >= 1, "landmarks.scale_frames", "must be >= 1"),
+        (cfg.landmarks.depth_handedness_frames >= 0, "landmarks.depth_handedness_frames", "must be >= 0"),
         (0 < cfg.landmarks.scale_max_curl <= 1, "landmarks.scale_max_curl", "must be in (0, 1]"),
         (0 <= cfg.landmarks.scale_refine_range < 1 and cfg.landmarks.scale_refine_steps >= 1
          and cfg.landmarks.scale_refine_generations >= 0, "landmarks.scale_refine_range",

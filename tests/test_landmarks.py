@@ -77,6 +77,59 @@ def test_handedness_score_tells_left_from_right(rendered):
     assert _detect(net, *rendered["left"][:2]).right[0] < 0.5
 
 
+@needs_model
+@pytest.mark.parametrize("hand", ["right", "left"])
+def test_network_finds_landmarks_on_the_depth_alone(rendered, hand):
+    """Without colour the stage shows the network the shaded depth: 21 landmarks near the projected truth
+    (median under 14 px, the fingers' MCPs and PIPs under 16 px), marked as read off the depth."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Frame
+    from handtrack_cli.landmarks import LandmarkStage
+    from handtrack_cli.observe import Segmenter, SkinModel
+
+    s, frame, truth = rendered[hand]
+    obs = Segmenter(SkinModel.load()).observe(Frame(0, None, frame.depth), s.intrinsics)
+    flm = LandmarkStage(Config().landmarks, s.intrinsics).observe(None, frame.depth, obs.mask, 0.19)
+    assert flm is not None and flm.found and flm.from_depth and flm.liftable
+    err = np.linalg.norm(flm.uv - s.intrinsics.project(truth), axis=1)
+    assert np.median(err) < 14.0 and err[[5, 6, 9, 10, 13, 14, 17, 18]].max() < 16.0, err.round(1)
+
+
+def test_depth_off_shows_no_landmarks_without_colour(rendered):
+    """With landmarks.depth_picture off a frame without colour gets no landmarks (the network is not run)."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.landmarks import LandmarkStage
+
+    s, frame, _ = rendered["right"]
+    cfg = Config().override({"landmarks.depth_picture": False}).landmarks
+    stage = LandmarkStage(cfg, s.intrinsics, network=object())  # never called
+    assert stage.observe(None, frame.depth, frame.depth > 0, 0.19) is None
+
+
+def test_depth_picture_is_lit_where_the_surface_faces_the_camera_and_black_beyond_the_hand():
+    """A plane facing the camera is the full skin tone, one turned 60 degrees away lit by the cosine of its
+    normal to the line of sight; no depth, depth beyond the hand's far end + KEY_MARGIN_M and pixels outside the box are black."""
+    from handtrack_cli.camera import Intrinsics
+    from handtrack_cli.landmarks.depth_picture import AMBIENT, KEY_MARGIN_M, SKIN_TONE_RGB, depth_picture
+
+    k = Intrinsics(500.0, 500.0, 49.5, 39.5)
+    depth = np.full((80, 100), 600, np.uint16)
+    x = (np.arange(100) - k.cx) / k.fx  # X / Z per column
+    # columns 60-99: the plane Z = 0.6 + tan(60 deg) (X - X_60) (metres), turned 60 degrees from the camera
+    t, x60 = np.tan(np.radians(60.0)), x[60] * 0.6
+    depth[:, 60:] = np.round(1000.0 * (0.6 - t * x60) / (1.0 - t * x[60:])).astype(np.uint16)
+    lit = abs(t * x[80] - 1.0) / (np.hypot(t, 1.0) * np.hypot(x[80], 1.0))  # |cos| at column 80, row ~ cy
+    depth[:, :10] = 2000  # a wall far behind
+    depth[30:34, 20:24] = 0  # a hole
+    pic = depth_picture(depth, k, 0.65, (slice(0, 70), slice(0, 100)))
+    tone = np.array(SKIN_TONE_RGB)
+    assert np.abs(pic[20, 30].astype(int) - tone).max() <= 2  # facing the camera
+    assert (pic[:, :10] == 0).all() and (pic[32, 22] == 0).all() and (pic[70:] == 0).all()
+    tilted = pic[20, 80].astype(float) / tone
+    assert np.allclose(tilted, AMBIENT + (1 - AMBIENT) * lit, atol=0.03), (tilted, lit)
+    assert not (depth_picture(depth, k, 0.5 - KEY_MARGIN_M)[20, 30]).any()  # beyond the far end + margin
+
+
 def test_blacked_out_keeps_the_hand_and_a_margin_only():
     """blacked_out keeps the pixels within margin x the mask's extent of the mask and blacks out the rest."""
     from handtrack_cli.landmarks.stage import blacked_out

@@ -16,6 +16,7 @@ from handtrack_cli.camera import Intrinsics
 from handtrack_cli.cli import main
 from handtrack_cli.config import Config
 from handtrack_cli.io import Frame, Session, SessionWriter, read_ground_truth
+from handtrack_cli.landmarks import missing_models
 from handtrack_cli.observe import Segmenter, SkinModel, depth_components, hand_candidate
 from handtrack_cli.synth import SKIN_RGB
 
@@ -229,19 +230,49 @@ def test_colour_cast_still_gives_the_hand_mask(wave):
     assert np.linalg.norm(cast.adaptive.model.mean - [u, v]) < np.linalg.norm(cast.skin_model.mean - [u, v]) / 3
 
 
-@pytest.mark.skipif(not SR305.is_dir(), reason="../shared/data/sr305-depth not present beside the clone")
-def test_sr305_real_depth_frames_hand_found_arm_and_body_excluded():
-    """On all 19 real SR305 depth frames the hand is found, hand-sized, nearer than the body, with the
-    arm cut off (its extent at most a hand's) and the body outside it."""
-    info = (SR305 / "readme.txt").read_text()
-    assert "476.007" in info
-    k = Intrinsics(476.007, 476.007, 313.683, 242.755)
-    cfg = Config()
+_SR305_CAMERA = Intrinsics(476.007, 476.007, 313.683, 242.755)  # the set's readme.txt
+
+
+def _sr305_frames():
+    """(path, depth (480, 640) uint16 mm) of the 19 real SR305 frames (stored in 0.125 mm units)."""
+    assert "476.007" in (SR305 / "readme.txt").read_text()
     files = sorted(SR305.glob("*/*.png"))
     assert len(files) == 19
     for path in files:
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        depth = (raw.astype(np.float64) * 0.125 + 0.5).astype(np.uint16)  # 0.125 mm units -> mm
+        yield path, (raw.astype(np.float64) * 0.125 + 0.5).astype(np.uint16)
+
+
+@pytest.mark.skipif(not SR305.is_dir(), reason="../shared/data/sr305-depth not present beside the clone")
+@pytest.mark.skipif(bool(missing_models()), reason="landmark model not fetched (make setup)")
+@pytest.mark.xdist_group("landmarks")
+def test_sr305_real_depth_frames_landmarks_found_on_the_hand():
+    """On all 19 real SR305 depth frames the network, shown the shaded depth alone, finds the hand
+    (presence >= 0.9) with at least 19 of its 21 landmarks on the hand's mask (grown by 4 pixels)."""
+    from handtrack_cli.landmarks import LandmarkStage
+
+    cfg = Config()
+    segmenter = Segmenter(SkinModel.load(), cfg.segment)
+    stage = LandmarkStage(cfg.landmarks, _SR305_CAMERA)
+    for path, depth in _sr305_frames():
+        obs = segmenter.observe(Frame(0, None, depth), _SR305_CAMERA)
+        assert obs.hand_found, path
+        stage.reset()
+        flm = stage.observe(None, depth, obs.mask, 0.19)
+        assert flm is not None and flm.found and flm.presence >= 0.9, (path, flm and flm.presence)
+        grown = cv2.dilate(obs.mask.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        u, v = np.round(flm.uv).astype(int).T
+        inside = (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+        assert grown[v[inside], u[inside]].sum() >= 19, (path, flm.uv.round())
+
+
+@pytest.mark.skipif(not SR305.is_dir(), reason="../shared/data/sr305-depth not present beside the clone")
+def test_sr305_real_depth_frames_hand_found_arm_and_body_excluded():
+    """On all 19 real SR305 depth frames the hand is found, hand-sized, nearer than the body, with the
+    arm cut off (its extent at most a hand's) and the body outside it."""
+    k = _SR305_CAMERA
+    cfg = Config()
+    for path, depth in _sr305_frames():
         cand = hand_candidate(depth, k, cfg.candidate, (cfg.segment.depth_min_m, cfg.segment.depth_max_m))
         assert cand.found, (path, cand.reason)
         vs, us = np.nonzero(cand.mask)

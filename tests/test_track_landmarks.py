@@ -192,6 +192,50 @@ def test_confident_wrong_landmarks_do_not_carry_a_good_fit_away():
 
 
 @needs_model
+def test_auto_hand_without_colour_is_decided_by_the_depth_fits(tmp_path):
+    """On a depth-only left hand, `--hand auto` takes the side from the votes of the depth fits of the first
+    landmarks.depth_handedness_frames frames (recorded in hand_estimate), not from the network, and tracks it."""
+    from handtrack_cli.bench.observation import depth_only_copy
+    from handtrack_cli.io import read_ground_truth, read_poses
+    from handtrack_cli.synth import synthesize
+
+    colour = tmp_path / "left"
+    synthesize(colour, "static", 5, seed=2, handedness="left", size=(320, 240))
+    session = depth_only_copy(colour, tmp_path / "left-depth")
+    out = tmp_path / "left.h5"
+    r = _handtrack("-q", "track", session, "-o", out, "--workers", 1)
+    assert r.returncode == 0, r.stderr
+    rows = read_poses(out)
+    learned = json.loads(rows.attrs["hand_estimate"])
+    assert json.loads(rows.attrs["hand_model"])["handedness"] == "left" and learned["handedness"] == "left"
+    votes = learned["handedness_votes"]
+    assert len(votes) == 3 and learned["handedness_frame"] == votes[-1][0] and learned["right_score"] < 0.5
+    truth = read_ground_truth(session / "ground_truth.h5").keypoints
+    assert np.linalg.norm(rows.keypoints - truth, axis=2).mean() < 0.02
+
+
+@needs_model
+def test_resume_replays_the_handedness_votes_so_far():
+    """A resumed run takes up the depth fits' votes an earlier run had cast up to its last frame (the decision
+    still open), and a decided side with the votes behind it."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.io import Session
+    from handtrack_cli.track import Tracker
+
+    s = Session(EXAMPLE)
+    estimate = {"handedness_votes": [[0, "left"], [4, "left"], [9, "right"]]}
+    with Tracker(Config().override({"tracking.workers": 1}), s.size, s.intrinsics) as tracker:
+        tracker.restore_hand(estimate, last_frame=5)
+        assert not tracker.handedness_known and tracker.hand_estimate["handedness_votes"] == [[0, "left"], [4, "left"]]
+        assert tracker.model.handedness == "right"
+    decided = {**estimate, "handedness": "left", "handedness_frame": 9, "right_score": 1 / 3}
+    with Tracker(Config().override({"tracking.workers": 1}), s.size, s.intrinsics) as tracker:
+        tracker.restore_hand(decided, last_frame=12)
+        assert tracker.handedness_known and tracker.model.handedness == "left"
+        assert tracker.hand_estimate["handedness_votes"] == estimate["handedness_votes"]
+
+
+@needs_model
 def test_without_landmarks_the_start_is_searched_from_many_orientations():
     """With landmarks.blob_orientations and no landmarks (presence never reaches min_presence = 1), the
     first frame is searched from sixteen orientations (2 axis directions x 8 rolls) at the blob and still lands on the hand (status 2,

@@ -1,6 +1,7 @@
 """The landmark stage of the tracker: one frame's landmarks, lifted, and the poses they suggest.
 
-Per frame, :meth:`LandmarkStage.observe` blacks out everything off the
+Per frame, :meth:`LandmarkStage.observe` (on a frame without colour: on a
+shaded picture of the depth, :mod:`.depth_picture`) blacks out everything off the
 observation's hand mask (dilated; a skin-coloured ball beside the hand is
 otherwise read as its thumb), crops the hand (from the previous
 frame's landmarks when they were confident, else from the observation's skin
@@ -23,6 +24,7 @@ import numpy as np
 from ..timing import StageTimer
 from .energy import KEYPOINT_WEIGHTS
 from .ik import fit_pose, rigid_start
+from .depth_picture import depth_picture
 from .lifting import lift_landmarks
 from .network import LandmarkNetwork, crop_from_landmarks, crop_from_mask
 
@@ -47,7 +49,9 @@ class FrameLandmarks:
     ``world_m`` (21, 3) the network's metric landmarks; ``found``: presence
     at least the configured minimum; ``weights`` (21,) of the landmark term
     (presence times :data:`KEYPOINT_WEIGHTS`, 0 when not found);
-    ``hand_size_px`` the hand's length in pixels at its depth.
+    ``hand_size_px`` the hand's length in pixels at its depth; ``from_depth``:
+    read off the shaded depth (:mod:`.depth_picture`), not colour, so
+    ``right`` says little (a flat hand's palm and back look alike there).
     :attr:`liftable`: at least :data:`MIN_LIFTED` landmarks have a 3D point (the fit needs them).
     """
 
@@ -60,23 +64,38 @@ class FrameLandmarks:
     found: bool
     weights: np.ndarray
     hand_size_px: float
+    from_depth: bool = False
 
     @property
     def liftable(self) -> bool:
         return self.found and int(np.isfinite(self.points_m).all(axis=1).sum()) >= MIN_LIFTED
 
 
-def blacked_out(rgb: np.ndarray, mask: np.ndarray, margin: float) -> np.ndarray:
-    """``rgb`` (H, W, 3) uint8 with every pixel farther than ``margin`` times the extent of ``mask``
-    (H, W) bool (the longer side of its box, pixels) from the mask set to black."""
+def _blackout_box(mask: np.ndarray, margin: float) -> tuple[tuple[slice, slice], int]:
+    """The box (rows, columns) of ``mask`` (H, W) bool grown by ``margin`` times its extent (the longer
+    side of its box, pixels), and that growth in pixels."""
     h, w = mask.shape
     u0, v0, bw, bh = cv2.boundingRect(np.ascontiguousarray(mask, dtype=bool).view(np.uint8))  # its box
     r = int(np.ceil(margin * max(bw - 1, bh - 1)))
-    box = (slice(max(0, v0 - r), min(h, v0 + bh + r)), slice(max(0, u0 - r), min(w, u0 + bw + r)))
+    return (slice(max(0, v0 - r), min(h, v0 + bh + r)), slice(max(0, u0 - r), min(w, u0 + bw + r))), r
+
+
+def blacked_out(rgb: np.ndarray, mask: np.ndarray, margin: float) -> np.ndarray:
+    """``rgb`` (H, W, 3) uint8 with every pixel farther than ``margin`` times the extent of ``mask``
+    (H, W) bool (the longer side of its box, pixels) from the mask set to black."""
+    box, r = _blackout_box(mask, margin)
     near = cv2.distanceTransform((~mask[box]).view(np.uint8), cv2.DIST_L2, 3) <= r
     out = np.zeros_like(rgb)
     np.copyto(out[box], rgb[box], where=near[..., None])
     return out
+
+
+def hand_far_m(depth_mm: np.ndarray, mask: np.ndarray) -> float:
+    """The far end of the hand's depth, metres: the 99th percentile of ``depth_mm`` (H, W) mm over the
+    measured pixels of ``mask`` (H, W) bool (NaN when none is measured)."""
+    d = depth_mm[mask]
+    d = d[d > 0]
+    return float(np.percentile(d, 99.0)) * 0.001 if len(d) else float("nan")
 
 
 class LandmarkStage:
@@ -98,15 +117,23 @@ class LandmarkStage:
         """The landmarks of a frame: ``rgb`` (H, W, 3) uint8, ``depth_mm`` (H, W) the frame's depth in mm,
         ``mask`` (H, W) bool the hand blob (or None), ``hand_length_m`` the model's wrist-to-middle-tip
         length, ``hint_uv`` (21, 2) the tracked model's projected keypoints (the crop when given; else the
-        previous call's landmarks when confident; else the blob). None when there is nothing to crop or no
-        colour (``rgb`` None: a depth-only session)."""
+        previous call's landmarks when confident; else the blob). ``rgb`` None (no colour: a depth-only
+        session): the network sees :func:`~handtrack_cli.landmarks.depth_picture.depth_picture` of the
+        hand's depth (``landmarks.depth_picture``; off: None). None when there is nothing to crop."""
         with self.clock("landmarks"):
             return self._observe(rgb, depth_mm, mask, hand_length_m, hint_uv)
 
     def _observe(self, rgb, depth_mm, mask, hand_length_m, hint_uv):
         c = self.cfg
-        if rgb is None:  # a depth-only session: nothing for the network to see
-            return None
+        from_depth = rgb is None
+        if from_depth:  # no colour (a depth-only session): the network sees the depth surface, shaded
+            if not c.depth_picture or mask is None or not mask.any():
+                return None
+            far = hand_far_m(depth_mm, mask)
+            if not np.isfinite(far):
+                return None
+            rgb = depth_picture(depth_mm, self.intrinsics, far, _blackout_box(mask, c.blackout_margin)[0]
+                                if c.blackout else None)
         lm = None
         if c.blackout and mask is not None and mask.any():
             rgb = blacked_out(rgb, mask, c.blackout_margin)
@@ -130,7 +157,7 @@ class LandmarkStage:
             np.ptp(uv, axis=0).max())
         weights = presence * KEYPOINT_WEIGHTS if found else np.zeros(21)
         return FrameLandmarks(uv, presence, float(lm.right[0]), points, measured, lm.world_m[0], found, weights,
-                              size_px)
+                              size_px, from_depth)
 
     def initial_poses(self, model, flm: FrameLandmarks, fit_scale: bool = False
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

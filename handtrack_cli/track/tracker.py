@@ -267,7 +267,13 @@ class Tracker:
         side, decided = estimate.get("handedness"), estimate.get("handedness_frame")
         if not self.handedness_known and side in ("right", "left") and decided is not None \
                 and decided <= last_frame:
+            self.hand_estimate["handedness_votes"] = [v for v in estimate.get("handedness_votes", [])
+                                                      if v[0] <= decided]
             self._decide_handedness(side, float(estimate.get("right_score", 0.5)), int(decided))
+        elif not self.handedness_known:  # a decision by depth fits still open: its votes so far
+            for frame, vote in estimate.get("handedness_votes", []):
+                if frame <= last_frame:
+                    self._vote_handedness(int(frame), vote)
         if not self.scale_known:
             for frame, value in estimate.get("scale_history", []):
                 if frame <= last_frame:
@@ -293,7 +299,10 @@ class Tracker:
     def _learn_hand(self, flm: FrameLandmarks, frame_index: int) -> None:
         """Handedness from the first confident landmarks; the scale from the first scale_frames fits."""
         if not self.handedness_known:
-            self._decide_handedness("right" if flm.right >= 0.5 else "left", float(flm.right), frame_index)
+            if not flm.from_depth:
+                self._decide_handedness("right" if flm.right >= 0.5 else "left", float(flm.right), frame_index)
+            elif flm.liftable and self.cfg.landmarks.depth_handedness_frames > 0:
+                self._vote_handedness(frame_index, self._depth_fit_side(flm))
         if not self.scale_known and flm.liftable:
             poses, scales, rms = self.landmarks.initial_poses(self.model, flm, fit_scale=True)
             value = self.model.hand_scale * float(scales[0])
@@ -303,6 +312,26 @@ class Tracker:
             open_enough = bool(np.all(finger_curl(np.stack(curls)) <= self.cfg.landmarks.scale_max_curl))
             if open_enough and self.scale_estimate.accepts(value, float(rms[0])):
                 self._add_scale(frame_index, value)
+
+    def _depth_fit_side(self, flm: FrameLandmarks) -> str:
+        """The side whose model (scale fitted too) the lifted landmarks of a frame without colour fit with
+        the lower RMS."""
+        rms = {}
+        for side in ("right", "left"):
+            model = self.model if side == self.model.handedness else HandModel.from_config(
+                dataclasses.replace(self.cfg.hand, hand_scale=self.model.hand_scale, handedness=side))
+            rms[side] = float(self.landmarks.initial_poses(model, flm, fit_scale=True)[2][0])
+        return "right" if rms["right"] <= rms["left"] else "left"
+
+    def _vote_handedness(self, frame_index: int, side: str) -> None:
+        """One frame's vote for the side (frames without colour); the majority of
+        ``landmarks.depth_handedness_frames`` votes decides, recorded with the votes in ``hand_estimate``."""
+        votes = self.hand_estimate.setdefault("handedness_votes", [])
+        votes.append([frame_index, side])
+        if len(votes) >= self.cfg.landmarks.depth_handedness_frames:
+            right = sum(v[1] == "right" for v in votes) / len(votes)
+            self._decide_handedness("right" if right > 0.5 else "left", right, frame_index)
+        self.hand_changed = True
 
     def _decide_handedness(self, side: str, right_score: float, frame_index: int) -> None:
         self.hand_estimate.update(handedness=side, right_score=right_score, handedness_frame=frame_index)
