@@ -25,6 +25,9 @@ SMOOTH_SIGMA_PX = 1.2
 AMBIENT = 0.25
 #: The colour (RGB) of a surface facing the camera: a mid skin tone.
 SKIN_TONE_RGB = (224, 172, 140)
+#: Brightness level (0-255) -> colour: the level's fraction of :data:`SKIN_TONE_RGB` (level 0: black).
+_TONE_LUT = np.round(np.arange(256, dtype=np.float64)[:, None] / 255.0 * np.asarray(SKIN_TONE_RGB)).astype(
+    np.uint8).reshape(256, 1, 3)
 #: Pixels deeper than the hand's far end (its 99th percentile) by more than this are black, metres.
 KEY_MARGIN_M = 0.09
 
@@ -45,23 +48,19 @@ def depth_picture(depth_mm: np.ndarray, intrinsics, far_m: float, box: tuple[sli
     raw = np.ascontiguousarray(depth_mm[r0:r1, c0:c1], dtype=np.uint16)
     z = cv2.GaussianBlur(cv2.medianBlur(raw, MEDIAN_KSIZE).astype(np.float32) * np.float32(0.001), (0, 0),
                          SMOOTH_SIGMA_PX)
-    # camera-frame points of the box (metres) and their tangents along the columns and rows
-    u = (np.arange(c0, c1, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
-    v = (np.arange(r0, r1, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
-    x, y = z * u[None, :], z * v[:, None]
-    tu = [np.gradient(c, axis=1) for c in (x, y, z)]
-    tv = [np.gradient(c, axis=0) for c in (x, y, z)]
-    nx = tu[1] * tv[2] - tu[2] * tv[1]
-    ny = tu[2] * tv[0] - tu[0] * tv[2]
-    nz = tu[0] * tv[1] - tu[1] * tv[0]
-    # |cos| between the normal and the line of sight (x, y, z)
-    dot = np.abs(nx * x + ny * y + nz * z)
-    norms = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(x * x + y * y + z * z)
-    lit = np.divide(dot, norms, out=np.zeros_like(dot), where=norms > 0)
+    # The surface P(u, v) = z (u - cx, v - cy, f)/f has the normal (-fx z_u, -fy z_v, (u - cx) z_u +
+    # (v - cy) z_v + z) (the cross product of its tangents, times fx fy / z), and that normal's dot product
+    # with the line of sight r = ((u - cx) / fx, (v - cy) / fy, 1) is z: |cos| = z / (|n| |r|).
+    du = (np.arange(c0, c1, dtype=np.float32) - np.float32(intrinsics.cx))[None, :]
+    dv = (np.arange(r0, r1, dtype=np.float32) - np.float32(intrinsics.cy))[:, None]
+    z_v, z_u = np.gradient(z)
+    nx, ny = np.float32(intrinsics.fx) * z_u, np.float32(intrinsics.fy) * z_v
+    nz = du * z_u + dv * z_v + z
+    sight = np.sqrt((du / np.float32(intrinsics.fx)) ** 2 + (dv / np.float32(intrinsics.fy)) ** 2 + np.float32(1.0))
+    norms = np.sqrt(nx * nx + ny * ny + nz * nz) * sight
+    lit = np.divide(z, norms, out=np.zeros_like(z), where=norms > 0)
     shade = np.float32(AMBIENT) + np.float32(1.0 - AMBIENT) * np.clip(lit, 0.0, 1.0)
-    shown = (raw > 0) & (raw < np.float32(1000.0 * (far_m + KEY_MARGIN_M)))
-    tone = np.asarray(SKIN_TONE_RGB, np.float32)
-    patch = np.clip(shade[..., None] * tone, 0.0, 255.0).astype(np.uint8)
-    patch[~shown] = 0
-    out[r0:r1, c0:c1] = patch
+    level = cv2.convertScaleAbs(shade, alpha=255.0)  # rounded to uint8; >= AMBIENT x 255, so 0 is free for black
+    level[(raw == 0) | (raw >= np.float32(1000.0 * (far_m + KEY_MARGIN_M)))] = 0
+    out[r0:r1, c0:c1] = cv2.LUT(cv2.cvtColor(level, cv2.COLOR_GRAY2RGB), _TONE_LUT)
     return out

@@ -129,11 +129,11 @@ class LandmarkStage:
         if from_depth:  # no colour (a depth-only session): the network sees the depth surface, shaded
             if not c.depth_picture or mask is None or not mask.any():
                 return None
-            far = hand_far_m(depth_mm, mask)
+            box = _blackout_box(mask, c.blackout_margin)[0]  # all of the mask, and what the blackout keeps
+            far = hand_far_m(depth_mm[box], mask[box])
             if not np.isfinite(far):
                 return None
-            rgb = depth_picture(depth_mm, self.intrinsics, far, _blackout_box(mask, c.blackout_margin)[0]
-                                if c.blackout else None)
+            rgb = depth_picture(depth_mm, self.intrinsics, far, box if c.blackout else None)
         lm = None
         if c.blackout and mask is not None and mask.any():
             rgb = blacked_out(rgb, mask, c.blackout_margin)
