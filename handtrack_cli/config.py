@@ -237,9 +237,13 @@ class TrackingConfig:
     forearm_cut_m: float = _doc("where that cut lies from the previous pose's wrist, metres: beyond it (> 0) or inside "
                                 "the palm (< 0: a tracked wrist that slid down the arm is not held there by the stub "
                                 "the cut leaves; 0.5.0, before +0.005)", default=-0.01)
-    forearm_cut_depth_only_m: float = _doc("... on a session without colour, metres: with no landmarks to hold the fit to "
-                                           "the hand, a cut inside the palm costs more than it gains (robust suite, "
-                                           "depth only: 46 % of frames under 50 mm at -0.01, 55 % at +0.005)",
+    forearm_cut_depth_only_m: float = _doc("... on a session without colour whose frames the landmark network does not see "
+                                           "(landmarks.depth_picture or landmarks.enabled off), metres: with no "
+                                           "landmarks to hold the fit to the hand, a cut inside the palm costs more "
+                                           "than it gains (robust suite, depth only: 46 % of frames under 50 mm at "
+                                           "-0.01, 55 % at +0.005); with the depth picture's landmarks the cut of "
+                                           "colour frames is taken (forearm_cut_m to forearm_cut_fist_m: 12.7 / "
+                                           "11.5 mm against 15.6 / 12.4 on PSO seeds 0 / 1)",
                                            default=0.005)
     forearm_cut_fist_m: float = _doc("where the cut lies for a closed fist (the previous pose's finger curl 1), metres; "
                                      "the margin moves linearly from forearm_cut_m (curl 0) to this: a cut inside a "

@@ -352,24 +352,29 @@ def test_colour_only_commands_say_so_on_a_depth_only_session(tmp_path, capsys):
     assert err.startswith("handtrack: error: ") and "\n" not in err and "needs colour" in err
 
 
-def test_a_session_without_colour_has_its_own_forearm_cut(wave, tmp_path):
-    """Without colour the tracker cuts the forearm at ``tracking.forearm_cut_depth_only_m``, with colour at
-    ``forearm_cut_m`` (moved towards ``forearm_cut_fist_m`` by the frame-0 pose's curl): the S_O the swarm
-    fitted on frame 1 is the candidate cut at the frame-0 wrist by that margin."""
+def test_a_session_without_colour_or_landmarks_has_its_own_forearm_cut(wave, tmp_path):
+    """Without colour and without landmarks the tracker cuts the forearm at ``tracking.forearm_cut_depth_only_m``;
+    with colour, or without it but with the depth picture's landmarks, at ``forearm_cut_m`` (moved towards
+    ``forearm_cut_fist_m`` by the frame-0 pose's curl): the S_O the swarm fitted on frame 1 is the candidate
+    cut at the frame-0 wrist by that margin."""
     from handtrack_cli.pose import finger_curl
     from handtrack_cli.track import Tracker
     from handtrack_cli.track.policies import cut_forearm, forearm_margin
 
     session = tmp_path / "depth_only"
     _depth_only_copy(wave, session)
-    cfg = Config().override({"tracking.workers": 1, "landmarks.enabled": False, "tracking.forearm_cut_m": -0.03,
-                             "tracking.forearm_cut_depth_only_m": 0.02, "tracking.forearm_cut_fist_m": 0.04})
-    for path, colour in ((session, False), (wave, True)):
+    margins = {"tracking.workers": 1, "tracking.forearm_cut_m": -0.03, "tracking.forearm_cut_depth_only_m": 0.02,
+               "tracking.forearm_cut_fist_m": 0.04}
+    without = Config().override({**margins, "landmarks.enabled": False})
+    runs = [(session, without, False), (wave, without, True)]
+    if not missing_models():
+        runs.append((session, Config().override(margins), True))  # the depth picture's landmarks: the colour cut
+    for path, cfg, curl_rule in runs:
         s = Session(path)
         with Tracker(cfg, s.size, s.intrinsics) as tracker:
             first = tracker.track(s.read(0))
-            margin = forearm_margin(float(finger_curl(first.pose)), -0.03, 0.04) if colour else 0.02
-            assert margin < 0.0 or not colour  # the wave's open hand: inside the palm
+            margin = forearm_margin(float(finger_curl(first.pose)), -0.03, 0.04) if curl_rule else 0.02
+            assert margin < 0.0 or not curl_rule  # the wave's open hand: inside the palm
             prev_centre = tracker.hand_centre(first.keypoints.astype(np.float64))
             tracker.track(s.read(1))
             fitted = tracker.last_observation

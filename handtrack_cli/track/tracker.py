@@ -387,9 +387,11 @@ class Tracker:
 
     def _forearm_margin(self, colour: bool) -> float:
         """Where the forearm cut lies from the previous pose's wrist, metres (``cut_forearm``'s margin), for a
-        frame with or without ``colour``."""
+        frame with or without ``colour``: ``forearm_cut_depth_only_m`` where the landmark network cannot see
+        the frame (no colour, and no depth picture: ``landmarks.depth_picture`` or ``landmarks.enabled``
+        off), else the margin that follows the previous pose's curl."""
         tc = self.cfg.tracking
-        if not colour:
+        if not colour and not (self.landmarks is not None and self.cfg.landmarks.depth_picture):
             return tc.forearm_cut_depth_only_m
         return forearm_margin(float(finger_curl(self.previous)), tc.forearm_cut_m, tc.forearm_cut_fist_m)
 
