@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 
 from ..timing import StageTimer
+from .depth_picture import depth_picture
 from .energy import KEYPOINT_WEIGHTS
 from .ik import fit_pose, rigid_start
-from .depth_picture import depth_picture
 from .lifting import lift_landmarks
 from .network import LandmarkNetwork, crop_from_landmarks, crop_from_mask
 

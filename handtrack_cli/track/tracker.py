@@ -267,8 +267,8 @@ class Tracker:
         side, decided = estimate.get("handedness"), estimate.get("handedness_frame")
         if not self.handedness_known and side in ("right", "left") and decided is not None \
                 and decided <= last_frame:
-            self.hand_estimate["handedness_votes"] = [v for v in estimate.get("handedness_votes", [])
-                                                      if v[0] <= decided]
+            if "handedness_votes" in estimate:  # decided by the depth fits' votes (no colour)
+                self.hand_estimate["handedness_votes"] = [v for v in estimate["handedness_votes"] if v[0] <= decided]
             self._decide_handedness(side, float(estimate.get("right_score", 0.5)), int(decided))
         elif not self.handedness_known:  # a decision by depth fits still open: its votes so far
             for frame, vote in estimate.get("handedness_votes", []):
@@ -330,7 +330,7 @@ class Tracker:
         votes.append([frame_index, side])
         if len(votes) >= self.cfg.landmarks.depth_handedness_frames:
             right = sum(v[1] == "right" for v in votes) / len(votes)
-            self._decide_handedness("right" if right > 0.5 else "left", right, frame_index)
+            self._decide_handedness("right" if right >= 0.5 else "left", right, frame_index)  # a tie: right
         self.hand_changed = True
 
     def _decide_handedness(self, side: str, right_score: float, frame_index: int) -> None:
