@@ -277,7 +277,7 @@ class LandmarksConfig:
                                "(landmarks.depth_picture); false = no landmarks without colour (before 0.9.0: the "
                                "blob's orientations start the search)", default=True)
     depth_handedness_frames: int = _doc("with hand.handedness = auto and no colour, the network's handedness is not "
-                                        "used (on the depth picture it was right on 48-60 % of the robust suite's "
+                                        "used (on the depth picture it was right on 50-59 % of the robust suite's "
                                         "frames); the side is the majority vote of this many frames' depth fits "
                                         "instead: the right and the left model fitted to the lifted landmarks, the "
                                         "lower RMS the frame's vote (81 % of the votes right on frames 0-27, 10 of "
