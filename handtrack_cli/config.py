@@ -237,13 +237,9 @@ class TrackingConfig:
     forearm_cut_m: float = _doc("where that cut lies from the previous pose's wrist, metres: beyond it (> 0) or inside "
                                 "the palm (< 0: a tracked wrist that slid down the arm is not held there by the stub "
                                 "the cut leaves; 0.5.0, before +0.005)", default=-0.01)
-    forearm_cut_depth_only_m: float = _doc("... on a session without colour whose frames the landmark network does not see "
-                                           "(landmarks.depth_picture or landmarks.enabled off), metres: with no "
-                                           "landmarks to hold the fit to the hand, a cut inside the palm costs more "
-                                           "than it gains (robust suite, depth only: 46 % of frames under 50 mm at "
-                                           "-0.01, 55 % at +0.005); with the depth picture's landmarks the cut of "
-                                           "colour frames is taken (forearm_cut_m to forearm_cut_fist_m: 12.7 / "
-                                           "11.5 mm against 15.6 / 12.4 on PSO seeds 0 / 1)",
+    forearm_cut_depth_only_m: float = _doc("... on frames without colour that the landmark network does not see either "
+                                           "(landmarks.depth_picture off), metres (robust suite, depth only, no "
+                                           "landmarks: 46 % of frames under 50 mm at -0.01, 55 % at +0.005)",
                                            default=0.005)
     forearm_cut_fist_m: float = _doc("where the cut lies for a closed fist (the previous pose's finger curl 1), metres; "
                                      "the margin moves linearly from forearm_cut_m (curl 0) to this: a cut inside a "
@@ -272,16 +268,12 @@ class LandmarksConfig:
                                "(on the robust suite's frames, background blacked out: at 0.75, 74 % found, 19 "
                                "of 134 more than 25 px off, 2 within 15 px rejected; at 0.65, 30 off)",
                                default=0.75)
-    depth_picture: bool = _doc("on frames without colour (depth-only sessions) the network sees the depth surface "
-                               "shaded as if lit from the camera, the background beyond the hand's range black "
-                               "(landmarks.depth_picture); false = no landmarks without colour (before 0.9.0: the "
-                               "blob's orientations start the search)", default=True)
-    depth_handedness_frames: int = _doc("with hand.handedness = auto and no colour, the network's handedness is not "
-                                        "used (on the depth picture it was right on 50-59 % of the robust suite's "
-                                        "frames); the side is the majority vote of this many frames' depth fits "
-                                        "instead: the right and the left model fitted to the lifted landmarks, the "
-                                        "lower RMS the frame's vote (81 % of the votes right on frames 0-27, 10 of "
-                                        "12 sequences); 0 = right", default=3)
+    depth_picture: bool = _doc("on frames without colour the network sees the depth surface lit from the camera, "
+                               "the background beyond the hand black; false = no landmarks without colour (before "
+                               "0.9.0)", default=True)
+    depth_handedness_frames: int = _doc("without colour, hand.handedness = auto is the majority vote of this many "
+                                        "frames' depth fits (the right and the left model fitted to the lifted "
+                                        "landmarks, the lower RMS a vote), not the network's; 0 = right", default=3)
     crop_scale: float = _doc("side of the square crop fed to the network, times the hand's extent", default=1.8)
     blackout: bool = _doc("the network sees only the hand: pixels off the hand mask (dilated by blackout_margin) "
                           "are blacked out in its crops (a skin-coloured ball beside the hand is otherwise read "
