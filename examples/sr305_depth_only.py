@@ -21,8 +21,7 @@ from handtrack_cli.analysis import depth_image, draw_skeleton
 from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import Config
 from handtrack_cli.io import Frame
-from handtrack_cli.landmarks import LandmarkStage, depth_picture
-from handtrack_cli.landmarks.stage import _blackout_box, blacked_out, hand_far_m
+from handtrack_cli.landmarks import LandmarkStage, network_picture
 from handtrack_cli.observe import Segmenter, SkinModel, hand_candidate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -73,9 +72,16 @@ def main(src: Path, out: Path, columns: int = 5, thumb: int = 208) -> None:
     landmarks_sheet(src, out.with_name("sr305-depth-landmarks.png"), cfg, columns, thumb)
 
 
-def _square(image: np.ndarray, box: tuple[slice, slice]) -> np.ndarray:
-    """The square of ``image`` around ``box`` (rows, columns), black where it leaves the image."""
-    (r0, r1), (c0, c1) = (box[0].start, box[0].stop), (box[1].start, box[1].stop)
+def _box(mask: np.ndarray, grow: float = 0.3) -> tuple[int, int, int, int]:
+    """``mask``'s box (rows r0-r1, columns c0-c1) grown by ``grow`` times its longer side."""
+    c0, r0, bw, bh = cv2.boundingRect(mask.astype(np.uint8))
+    g = int(grow * max(bw, bh))
+    return r0 - g, r0 + bh + g, c0 - g, c0 + bw + g
+
+
+def _square(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
+    """The square of ``image`` around ``box`` (r0, r1, c0, c1), black where it leaves the image."""
+    r0, r1, c0, c1 = box
     side = max(r1 - r0, c1 - c0)
     top, left = (r0 + r1 - side) // 2, (c0 + c1 - side) // 2
     out = np.zeros((side, side, 3), image.dtype)
@@ -95,15 +101,13 @@ def landmarks_sheet(src: Path, out: Path, cfg: Config, columns: int, thumb: int)
         picture = np.zeros((thumb, thumb, 3), np.uint8)
         label = f"{path.parent.name[-6:]}/{path.stem}: no hand"
         if obs.hand_found:
-            box = _blackout_box(obs.mask, cfg.landmarks.blackout_margin)[0]
-            picture = blacked_out(depth_picture(depth, SR305_INTRINSICS, hand_far_m(depth, obs.mask), box), obs.mask,
-                                  cfg.landmarks.blackout_margin)
+            picture = network_picture(cfg.landmarks, SR305_INTRINSICS, None, depth, obs.mask)
             stage.reset()
             flm = stage.observe(None, depth, obs.mask, 0.19)
             if flm is not None:
                 draw_skeleton(picture, flm.uv, thickness=2)
                 label = f"{path.parent.name[-6:]}/{path.stem}: presence {flm.presence:.2f}"
-            picture = _square(picture, box)
+            picture = _square(picture, _box(obs.mask))
         tiles.append(_tile(picture[..., ::-1].copy(), label, thumb))
     _sheet(tiles, columns, out)
 

@@ -310,7 +310,8 @@ def _depth_only_copy(src: Path, out: Path) -> None:
 
 
 def test_depth_only_session_end_to_end_through_the_cli(wave, tmp_path, capsys):
-    """A depth-only session: info, segment, track, evaluate (bounded error), render-overlay and report all work."""
+    """A depth-only session: info, segment (its sheet showing the network's view), track, evaluate (bounded
+    error), render-overlay and report all work."""
     session = tmp_path / "depth_only"
     _depth_only_copy(wave, session)
     check_format("session", session)
@@ -320,7 +321,8 @@ def test_depth_only_session_end_to_end_through_the_cli(wave, tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["streams"] == ["depth"] and info["frame_count"] == 6
     assert main(["-q", "segment", str(session), "-o", str(tmp_path / "obs")]) == 0
-    assert (tmp_path / "obs" / "contact_sheet.png").is_file()
+    sheet = cv2.imread(str(tmp_path / "obs" / "contact_sheet.png"))
+    assert sheet[20:170, 480:720].any()  # its third column: the network's view of the shaded depth, not black skin
     assert len(list((tmp_path / "obs" / "mask").glob("*.png"))) == 6
     poses = tmp_path / "poses.h5"
     assert main(["-q", "track", str(session), "-o", str(poses), "--workers", "1"]) == 0

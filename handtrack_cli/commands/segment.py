@@ -12,6 +12,7 @@ from ..analysis.overlay import depth_image
 from ..config import ISOLATIONS
 from ..errors import HandtrackError
 from ..io.session import BadFrame, Frame, Session
+from ..landmarks.stage import network_picture
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
 from ._common import build_config, config_option, echo, progress
@@ -38,12 +39,14 @@ def _label(tile: np.ndarray, text: str, row: int = 1) -> None:
     cv2.putText(tile, text, (4, 14 * row), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
 
 
-def sheet_tile(frame: Frame, obs: Observation, index: int, depth_range_m: tuple[float, float]) -> np.ndarray:
+def sheet_tile(frame: Frame, obs: Observation, index: int, depth_range_m: tuple[float, float],
+               network_view: np.ndarray | None = None) -> np.ndarray:
     """One contact-sheet row (BGR), the stages of :data:`SHEET_COLUMNS`: the frame (without colour, its
     depth in grey: white at ``depth_range_m``'s near end, metres) with S_O outlined; the depth candidate in
     green over the grey depth, with its working range; the skin classes of the adapted model (black when
-    no colour was classified); the final S_O (white; red: candidate pixels that skin took out) and how it
-    was made; D_O in colour."""
+    no colour was classified), or ``network_view`` (H, W, 3) RGB when given (a frame without colour: what
+    the landmark network is shown, :func:`~handtrack_cli.landmarks.network_picture`); the final S_O (white;
+    red: candidate pixels that skin took out) and how it was made; D_O in colour."""
     h, w = obs.skin.shape
     th = max(1, round(THUMB_W * h / w))
     grey = depth_image(frame.depth, 1e3 * depth_range_m[0], 1e3 * depth_range_m[1])  # RGB, near white
@@ -53,7 +56,7 @@ def sheet_tile(frame: Frame, obs: Observation, index: int, depth_range_m: tuple[
     cand = grey[..., ::-1].copy()
     if obs.candidate is not None:
         cand[obs.candidate] = (0.4 * cand[obs.candidate] + (0, 150, 0)).astype(np.uint8)
-    skin = cv2.cvtColor(obs.skin, cv2.COLOR_GRAY2BGR)
+    skin = cv2.cvtColor(obs.skin, cv2.COLOR_GRAY2BGR) if network_view is None else network_view[..., ::-1]
     final = np.zeros((h, w, 3), np.uint8)
     final[obs.mask] = 255
     if obs.candidate is not None:
@@ -70,7 +73,10 @@ def sheet_tile(frame: Frame, obs: Observation, index: int, depth_range_m: tuple[
              for t in (picture, cand, skin, final, depth)]
     status = "hand" if obs.hand_found else obs.reason or "no hand"
     _label(tiles[0], f"{index:06d} {status}")
-    for tile, name in zip(tiles[1:], SHEET_COLUMNS[1:]):
+    names = list(SHEET_COLUMNS[1:])
+    if network_view is not None:
+        names[1] = "network's view (depth)"
+    for tile, name in zip(tiles[1:], names):
         _label(tile, name)
     if obs.range_m is not None:
         _label(tiles[1], f"range {obs.range_m[0]:.2f}-{obs.range_m[1]:.2f} m", 2)
@@ -100,7 +106,8 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
     adapted skin classes, the final S_O, D_O). Each frame's blob choice and
     depth filter use the hand centre observed in the previous frame (none
     after a frame without a hand). A depth-only session is isolated from
-    depth alone (its skin/ PNGs are black).
+    depth alone (its skin/ PNGs are black); its sheet shows, instead of the
+    skin, what the landmark network is shown (the shaded depth).
     """
     cfg = build_config(config_path, {"skin.model": str(skin_path) if skin_path else None,
                                      "segment.isolation": isolation})
@@ -128,7 +135,11 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
         found += obs.hand_found
         write_observation(output, item.index, obs)
         if item.index in sheet_at:
-            rows.append(sheet_tile(item, obs, item.index, (cfg.segment.depth_min_m, cfg.segment.depth_max_m)))
+            view = None
+            if item.rgb is None and cfg.landmarks.enabled and cfg.landmarks.depth_picture and obs.hand_found:
+                view = network_picture(cfg.landmarks, s.intrinsics, None, item.depth, obs.mask)
+            rows.append(sheet_tile(item, obs, item.index, (cfg.segment.depth_min_m, cfg.segment.depth_max_m),
+                                   view))
     if rows:
         sheet = output / "contact_sheet.png"
         if not cv2.imwrite(str(sheet), np.vstack(rows)):

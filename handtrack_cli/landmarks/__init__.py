@@ -27,7 +27,7 @@ from .models import (
 )
 from .network import CROP_SIZE, HandCrop, LandmarkNetwork, Landmarks, crop_around, crop_from_landmarks, crop_from_mask
 from .scale import ScaleEstimate
-from .stage import FrameLandmarks, LandmarkStage
+from .stage import FrameLandmarks, LandmarkStage, network_picture
 
 __all__ = [
     "KEYPOINT_WEIGHTS", "landmark_energy", "projected_distances", "IKResult", "fit_pose", "rigid_start",
@@ -35,4 +35,5 @@ __all__ = [
     "ModelFile", "ModelFileError", "extract_models", "fetch_models", "missing_models", "model_dir", "model_path",
     "CROP_SIZE", "HandCrop", "LandmarkNetwork", "Landmarks", "crop_around", "crop_from_landmarks",
     "crop_from_mask", "ScaleEstimate", "FrameLandmarks", "LandmarkStage", "depth_picture",
+    "network_picture",
 ]

@@ -98,6 +98,26 @@ def hand_far_m(depth_mm: np.ndarray, mask: np.ndarray) -> float:
     return float(np.percentile(d, 99.0)) * 0.001 if len(d) else float("nan")
 
 
+def network_picture(cfg, intrinsics, rgb: np.ndarray | None, depth_mm: np.ndarray, mask: np.ndarray | None
+                    ) -> np.ndarray | None:
+    """What the network is shown of a frame, (H, W, 3) uint8 RGB: ``rgb``, or without colour (``rgb`` None)
+    the :func:`~handtrack_cli.landmarks.depth_picture.depth_picture` of ``depth_mm`` (H, W) mm, blacked out
+    off the hand mask ``mask`` (H, W) bool (``cfg``: the ``landmarks`` section; ``blackout``). None for a
+    frame without colour when ``cfg.depth_picture`` is off or there is no mask with measured depth."""
+    has_mask = mask is not None and mask.any()
+    if rgb is None:  # no colour (a depth-only session): the depth surface, shaded
+        if not cfg.depth_picture or not has_mask:
+            return None
+        box = _blackout_box(mask, cfg.blackout_margin)[0]  # all of the mask, and what the blackout keeps
+        far = hand_far_m(depth_mm[box], mask[box])
+        if not np.isfinite(far):
+            return None
+        rgb = depth_picture(depth_mm, intrinsics, far, box if cfg.blackout else None)
+    if cfg.blackout and has_mask:
+        rgb = blacked_out(rgb, mask, cfg.blackout_margin)
+    return rgb
+
+
 class LandmarkStage:
     """Runs the landmark network on the frames of one session (``cfg``: the ``landmarks`` section)."""
 
@@ -126,17 +146,10 @@ class LandmarkStage:
     def _observe(self, rgb, depth_mm, mask, hand_length_m, hint_uv):
         c = self.cfg
         from_depth = rgb is None
-        if from_depth:  # no colour (a depth-only session): the network sees the depth surface, shaded
-            if not c.depth_picture or mask is None or not mask.any():
-                return None
-            box = _blackout_box(mask, c.blackout_margin)[0]  # all of the mask, and what the blackout keeps
-            far = hand_far_m(depth_mm[box], mask[box])
-            if not np.isfinite(far):
-                return None
-            rgb = depth_picture(depth_mm, self.intrinsics, far, box if c.blackout else None)
+        rgb = network_picture(c, self.intrinsics, rgb, depth_mm, mask)
+        if rgb is None:
+            return None
         lm = None
-        if c.blackout and mask is not None and mask.any():
-            rgb = blacked_out(rgb, mask, c.blackout_margin)
         previous = hint_uv if hint_uv is not None else self.previous_uv
         if previous is not None and np.isfinite(previous).all():
             lm = self.network.detect(rgb, [crop_from_landmarks(previous, c.crop_scale)])
