@@ -95,15 +95,16 @@ def test_network_finds_landmarks_on_the_depth_alone(rendered, hand):
     assert np.median(err) < 14.0 and err[[5, 6, 9, 10, 13, 14, 17, 18]].max() < 16.0, err.round(1)
 
 
+@needs_model
 def test_depth_off_shows_no_landmarks_without_colour(rendered):
-    """With landmarks.depth_picture off a frame without colour gets no landmarks (the network is not run)."""
+    """With landmarks.depth_picture off a frame without colour gets no landmarks and no picture."""
     from handtrack_cli.config import Config
-    from handtrack_cli.landmarks import LandmarkStage
+    from handtrack_cli.landmarks import LandmarkStage, network_picture
 
     s, frame, _ = rendered["right"]
     cfg = Config().override({"landmarks.depth_picture": False}).landmarks
-    stage = LandmarkStage(cfg, s.intrinsics, network=object())  # never called
-    assert stage.observe(None, frame.depth, frame.depth > 0, 0.19) is None
+    assert LandmarkStage(cfg, s.intrinsics).observe(None, frame.depth, frame.depth > 0, 0.19) is None
+    assert network_picture(cfg, s.intrinsics, None, frame.depth, frame.depth > 0) is None
 
 
 def test_depth_picture_is_lit_where_the_surface_faces_the_camera_and_black_beyond_the_hand():
