@@ -183,6 +183,9 @@ class ObjectiveConfig:
     lambda4: float = _doc("weight of E_lm, the capped mean distance of the projected keypoints to the "
                           "landmarks in units of the hand's size (beyond the thesis; 0 = the thesis's F; "
                           "used only with landmarks.enabled)", default=3.0)
+    lambda4_depth: float = _doc("lambda4 on frames whose landmarks were read off the depth picture (no colour): "
+                                "they hold the fit less (robust suite, depth only, five seeds: 11.6 mm at 1.5, "
+                                "13.6 at 3)", default=1.5)
     landmark_cap: float = _doc("the largest normalised distance one landmark adds to E_lm", default=0.3)
     landmark_tolerance: float = _doc("normalised landmark distances below this cost nothing in E_lm (the "
                                      "network's landmarks sit a few pixels off the model's joints)", default=0.06)
@@ -465,8 +468,8 @@ def _validate(cfg: Config) -> Config:
         (cfg.tracking.backward_generations >= 0, "tracking.backward_generations", "must be >= 0"),
         *((-0.05 <= getattr(cfg.tracking, key) <= 0.05, f"tracking.{key}", "must be within -0.05..0.05 m")
           for key in ("forearm_cut_m", "forearm_cut_depth_only_m", "forearm_cut_fist_m")),
-        (cfg.objective.lambda4 >= 0 and cfg.objective.landmark_cap > 0, "objective.lambda4",
-         "lambda4 must be >= 0 and landmark_cap > 0"),
+        (cfg.objective.lambda4 >= 0 and cfg.objective.lambda4_depth >= 0 and cfg.objective.landmark_cap > 0,
+         "objective.lambda4", "lambda4 and lambda4_depth must be >= 0 and landmark_cap > 0"),
         (cfg.landmarks.threads >= 1, "landmarks.threads", "must be >= 1"),
         (0 <= cfg.landmarks.min_presence <= 1, "landmarks.min_presence", "must be in [0, 1]"),
         (cfg.landmarks.crop_scale >= 1, "landmarks.crop_scale", "must be >= 1"),

@@ -574,13 +574,14 @@ class Tracker:
             self.evaluator.set_observation(self.objective.prepare(obs.depth_mm, obs.mask, roi, self.tile))
             self._tiled_for = (obs, roi)
         oc = self.cfg.objective
-        with_landmarks = flm is not None and flm.found and oc.lambda4 > 0
+        lam = oc.lambda4_depth if flm is not None and flm.from_depth else oc.lambda4
+        with_landmarks = flm is not None and flm.found and lam > 0
 
         def score(poses):
             energies = self.evaluator.energies(poses)
             f = self.objective.score(energies)
             if with_landmarks:  # F + lambda_4 E_lm (beyond the thesis)
-                f = f + oc.lambda4 * landmark_energy(self.evaluator.keypoints, self.intrinsics, flm.uv, flm.weights,
+                f = f + lam * landmark_energy(self.evaluator.keypoints, self.intrinsics, flm.uv, flm.weights,
                                                      flm.hand_size_px, oc.landmark_cap, oc.landmark_tolerance)
             return f, energies
 
