@@ -582,7 +582,7 @@ class Tracker:
             f = self.objective.score(energies)
             if with_landmarks:  # F + lambda_4 E_lm (beyond the thesis)
                 f = f + lam * landmark_energy(self.evaluator.keypoints, self.intrinsics, flm.uv, flm.weights,
-                                                     flm.hand_size_px, oc.landmark_cap, oc.landmark_tolerance)
+                                              flm.hand_size_px, oc.landmark_cap, oc.landmark_tolerance)
             return f, energies
 
         return self.pso.run(initial, score, rng, generations)
