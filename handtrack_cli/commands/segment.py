@@ -12,7 +12,7 @@ from ..analysis.overlay import depth_image
 from ..config import ISOLATIONS
 from ..errors import HandtrackError
 from ..io.session import BadFrame, Frame, Session
-from ..landmarks.stage import network_picture
+from ..landmarks import network_picture
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
 from ._common import build_config, config_option, echo, progress
