@@ -72,16 +72,10 @@ def main(src: Path, out: Path, columns: int = 5, thumb: int = 208) -> None:
     landmarks_sheet(src, out.with_name("sr305-depth-landmarks.png"), cfg, columns, thumb)
 
 
-def _box(mask: np.ndarray, grow: float = 0.3) -> tuple[int, int, int, int]:
-    """``mask``'s box (rows r0-r1, columns c0-c1) grown by ``grow`` times its longer side."""
-    c0, r0, bw, bh = cv2.boundingRect(mask.astype(np.uint8))
-    g = int(grow * max(bw, bh))
-    return r0 - g, r0 + bh + g, c0 - g, c0 + bw + g
-
-
-def _square(image: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
-    """The square of ``image`` around ``box`` (r0, r1, c0, c1), black where it leaves the image."""
-    r0, r1, c0, c1 = box
+def _square(image: np.ndarray) -> np.ndarray:
+    """The square of ``image`` around what is not black in it, black where it leaves the image."""
+    c0, r0, bw, bh = cv2.boundingRect(image.any(axis=2).view(np.uint8))
+    r1, c1 = r0 + bh, c0 + bw
     side = max(r1 - r0, c1 - c0)
     top, left = (r0 + r1 - side) // 2, (c0 + c1 - side) // 2
     out = np.zeros((side, side, 3), image.dtype)
@@ -107,7 +101,7 @@ def landmarks_sheet(src: Path, out: Path, cfg: Config, columns: int, thumb: int)
             if flm is not None:
                 draw_skeleton(picture, flm.uv, thickness=2)
                 label = f"{path.parent.name[-6:]}/{path.stem}: presence {flm.presence:.2f}"
-            picture = _square(picture, _box(obs.mask))
+            picture = _square(picture)
         tiles.append(_tile(picture[..., ::-1].copy(), label, thumb))
     _sheet(tiles, columns, out)
 

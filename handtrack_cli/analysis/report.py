@@ -727,13 +727,6 @@ def recorded_config(poses: Poses) -> Config | None:
         return None
 
 
-def config_toml(poses: Poses) -> str | None:
-    """The run's configuration as commented TOML (:func:`~handtrack_cli.config.to_toml`); None when the
-    ``config`` attribute is not a configuration this version reads."""
-    cfg = recorded_config(poses)
-    return None if cfg is None else to_toml(cfg)
-
-
 def _flatten(tree, prefix: str = "") -> list[tuple[str, str]]:
     """Rows ``a.b.c`` -> value of a nested dict; lists of numbers on one short line."""
     rows = []

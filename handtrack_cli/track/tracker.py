@@ -298,13 +298,17 @@ class Tracker:
 
     def _learn_hand(self, flm: FrameLandmarks, frame_index: int) -> None:
         """Handedness from the first confident landmarks; the scale from the first scale_frames fits."""
+        fits = {}  # side -> the scale-fitted IK of that side's model (the depth fits' vote)
         if not self.handedness_known:
             if not flm.from_depth:
                 self._decide_handedness("right" if flm.right >= 0.5 else "left", float(flm.right), frame_index)
             elif flm.liftable and self.cfg.landmarks.depth_handedness_frames > 0:
-                self._vote_handedness(frame_index, self._depth_fit_side(flm))
+                fits = self._depth_fits(flm)
+                self._vote_handedness(frame_index, "right" if fits["right"][2][0] <= fits["left"][2][0] else "left")
         if not self.scale_known and flm.liftable:
-            poses, scales, rms = self.landmarks.initial_poses(self.model, flm, fit_scale=True)
+            # the vote fitted the model of either side as set_hand builds it: the model's own fit is that one
+            poses, scales, rms = fits.get(self.model.handedness) or self.landmarks.initial_poses(
+                self.model, flm, fit_scale=True)
             value = self.model.hand_scale * float(scales[0])
             # curled fingers' landmarks read the hand small: only an open enough hand counts, by the fit and
             # by the last tracked pose (a fit may trade the curl for a smaller hand)
@@ -313,15 +317,14 @@ class Tracker:
             if open_enough and self.scale_estimate.accepts(value, float(rms[0])):
                 self._add_scale(frame_index, value)
 
-    def _depth_fit_side(self, flm: FrameLandmarks) -> str:
-        """The side whose model (scale fitted too) the lifted landmarks of a frame without colour fit with
-        the lower RMS."""
-        rms = {}
-        for side in ("right", "left"):
-            model = self.model if side == self.model.handedness else HandModel.from_config(
-                dataclasses.replace(self.cfg.hand, hand_scale=self.model.hand_scale, handedness=side))
-            rms[side] = float(self.landmarks.initial_poses(model, flm, fit_scale=True)[2][0])
-        return "right" if rms["right"] <= rms["left"] else "left"
+    def _depth_fits(self, flm: FrameLandmarks) -> dict[str, tuple]:
+        """The lifted landmarks of a frame without colour fitted (scale too: :meth:`LandmarkStage.initial_poses`)
+        by the right and by the left model at the model's scale; the lower RMS (``[2][0]``) is the frame's vote."""
+        return {side: self.landmarks.initial_poses(
+                    self.model if side == self.model.handedness else HandModel.from_config(
+                        dataclasses.replace(self.cfg.hand, hand_scale=self.model.hand_scale, handedness=side)),
+                    flm, fit_scale=True)
+                for side in ("right", "left")}
 
     def _vote_handedness(self, frame_index: int, side: str) -> None:
         """One frame's vote for the side (frames without colour); the majority of
