@@ -163,8 +163,8 @@ class RenderConfig:
     z_near_m: float = _doc("near clipping plane z_N, metres (table A.1)", default=0.1)
     z_far_m: float = _doc("far clipping plane z_F, metres (table A.1)", default=8.0)
     egl_device: int = _doc("EGL device index (EGL_DEVICE_ID) when several GPUs exist", default=0)
-    raycast: bool = _doc("draw spheres and cones exactly, ray-cast through their bounding boxes (12 "
-                         "triangles each; faster on llvmpipe); false = meshes (80-triangle icospheres, 12-sided "
+    raycast: bool = _doc("draw spheres and cones exactly, ray-cast through the rectangle of their projection "
+                         "(2 triangles each; faster on llvmpipe); false = meshes (80-triangle icospheres, 12-sided "
                          "cones), as before 0.4.0", default=True)
 
 

@@ -257,6 +257,32 @@ def ray_ellipsoid_depth(rays: np.ndarray, transform: np.ndarray) -> np.ndarray:
     return np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / a, 0.0)
 
 
+def ray_cone_depth(rays: np.ndarray, transform: np.ndarray, taper: float) -> np.ndarray:
+    """z of the first intersection of rays (z = 1 scaled) with the closed truncated unit cone (radius 1 at z = 0,
+    ``taper`` at z = 1) under ``transform``, 0 where they miss."""
+    inv = np.linalg.inv(transform[:3, :3])
+    e, d = inv @ -transform[:3, 3], rays @ inv.T
+    k = taper - 1.0
+    re = 1.0 + k * e[2]
+    a = d[..., 0] ** 2 + d[..., 1] ** 2 - k * k * d[..., 2] ** 2
+    b = e[0] * d[..., 0] + e[1] * d[..., 1] - k * d[..., 2] * re
+    c = e[0] ** 2 + e[1] ** 2 - re ** 2
+    h = b * b - a * c
+    best = np.full(a.shape, np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for sign in (-1.0, 1.0):  # the side, on its finite, positive-radius part
+            t = (-b + sign * np.sqrt(np.maximum(h, 0.0))) / a
+            z = e[2] + t * d[..., 2]
+            ok = (h >= 0) & (t > 0) & (z >= 0) & (z <= 1) & (1 + k * z > 0)
+            best = np.where(ok & (t < best), t, best)
+        for zc in (0.0, 1.0):  # the end discs
+            t = (zc - e[2]) / d[..., 2]
+            xy = e[:2] + t[..., None] * d[..., :2]
+            ok = (t > 0) & ((xy ** 2).sum(-1) <= (1 + k * zc) ** 2)
+            best = np.where(ok & (t < best), t, best)
+    return np.where(np.isfinite(best), best, 0.0)
+
+
 def ray_mesh_depth(rays: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """z of the nearest intersection of rays (..., 3) from the origin with triangles (F, 3, 3) (Moller-Trumbore)."""
     d = rays.reshape(-1, 1, 3)
@@ -363,6 +389,55 @@ def test_cylinder_and_cone_depth_are_the_ray_intersection(raycast):
         compare(depth, ray_mesh_depth(rays, fine), tol_m=5e-4, min_agree=0.995)
     else:
         compare(depth, ray_mesh_depth(rays, posed_triangles(primitives.CYLINDER, 0.5, t_cone)), tol_m=5e-5)
+
+
+def test_raycast_rectangles_hold_every_pixel_of_their_primitive():
+    """Oblique ellipsoids and tapered elliptic cones, some cut by the image's edge or filling most of it: every
+    pixel whose ray hits the exact primitive is drawn at its depth (the rectangle from the projected conics is never
+    too small), and no other."""
+    rng = np.random.default_rng(11)
+    rays = pixel_rays(KS, WS, HS)
+    cone_taper = (0.4, 1.0, 1.7)
+    model = PrimitiveSet.of([primitives.SPHERE] + [primitives.CYLINDER] * 3, [1.0, *cone_taper])
+    missed = drawn_wrongly = hit = 0
+    with DepthRenderer(model, WS, HS, KS) as r:
+        for _ in range(12):
+            z = rng.uniform(0.15, 0.5)
+            t = np.stack([affine(rng.uniform(0.004, 0.03, 3), (*rng.uniform(-0.3, 0.3, 2) * z, z),
+                                 np.linalg.qr(rng.normal(size=(3, 3)))[0]) for _ in range(4)])
+            t[1:, :3, 2] *= 3.0  # long cones
+            for i in range(4):
+                away = np.tile(affine((0.01,) * 3, (0, 0, -1.0)), (4, 1, 1))  # the others behind the camera
+                away[i] = t[i]
+                depth = r.render_full(away)
+                ref = ray_ellipsoid_depth(rays, t[0]) if i == 0 else ray_cone_depth(rays, t[i], cone_taper[i - 1])
+                fg, fg_ref = depth > BACKGROUND, ref > BACKGROUND
+                missed += (fg_ref & ~fg).sum()
+                drawn_wrongly += (fg & ~fg_ref).sum()
+                hit += fg_ref.sum()
+                both = fg & fg_ref
+                if both.any():
+                    assert np.abs(depth[both] - ref[both]).max() <= 5e-5
+    assert hit > 20000 and missed <= 2e-4 * hit and drawn_wrongly <= 2e-4 * hit, (hit, missed, drawn_wrongly)
+
+
+def test_a_cone_longer_than_its_tile_stays_in_it():
+    """A long tilted cone across its tile, edge to edge, and a cone reaching nearer than z_near (cast over its
+    whole tile) fill their own tiles and nothing of their neighbours'; each tile as when drawn alone."""
+    cone = PrimitiveSet.of([primitives.CYLINDER], [0.6])
+    axis = np.array([0.78, 0.62, 0.1]) / np.linalg.norm([0.78, 0.62, 0.1])  # across the tile's diagonal and beyond
+    side = np.cross(axis, [0.0, 0.0, 1.0]) / np.linalg.norm(np.cross(axis, [0.0, 0.0, 1.0]))
+    long = affine((0.006, 0.004, 0.25), (-0.1, -0.08, 0.45), np.column_stack([side, np.cross(axis, side), axis]))
+    near = affine((0.05, 0.05, 0.3), (0.0, 0.0, 0.05))  # reaches nearer than z_near: the whole tile is cast
+    away = affine((0.01,) * 3, (0.0, 0.0, -1.0))
+    hyps = np.stack([away, long, away, away, near, away])[:, None]
+    roi = Roi.around(np.array([[60.0, 40.0], [100.0, 80.0]]), 0.0, (WS, HS), aspect=1.0)
+    with DepthRenderer(cone, WS, HS, KS, tile=(24, 24), max_tiles=6) as r:
+        tiles = r.render_tiles(hyps, roi)
+        alone = r.render_tiles(hyps[[1, 4]], roi)
+    assert (tiles[1][:, 0] > 0).any() and (tiles[1][:, -1] > 0).any() and (tiles[4] > 0).mean() > 0.2  # edge to edge
+    assert (tiles[[0, 2, 3, 5]] == BACKGROUND).all()
+    np.testing.assert_array_equal(tiles[[1, 4]], alone)
 
 
 def test_mirrored_transforms_render_without_culling(sphere_renderer):
@@ -531,7 +606,8 @@ def test_real_hand_model_tiles_match_full_frame_and_stay_bounded(hand, raycast):
 
 @pytest.mark.parametrize("handedness", ["right", "left"])
 def test_culled_pass_equals_unculled_pass(handedness):
-    """Back-face culling (a pass whose transforms' determinants share one sign) changes no depth.
+    """Back-face culling of the meshes (`render.raycast = false`; a pass whose transforms' determinants share one
+    sign) changes no depth.
 
     The same generation is rendered once alone (culled: det > 0 for a right
     hand, < 0 for a left one) and once with a mirrored copy of its first
@@ -550,7 +626,7 @@ def test_culled_pass_equals_unculled_pass(handedness):
     behind[:, :3, 0] *= -1  # mirrored: the opposite determinant sign
     behind[:, 2, 3] -= 2.0  # about 1.5 m behind the camera
     roi = Roi.around(KINECT_V1.project(keypoints), 0.1, (640, 480), aspect=1.0)
-    with DepthRenderer(model, 640, 480, KINECT_V1, tile=(64, 64), max_tiles=17) as r:
+    with DepthRenderer(model, 640, 480, KINECT_V1, tile=(64, 64), max_tiles=17, raycast=False) as r:
         culled = r.render_tiles(transforms, roi)
         unculled = r.render_tiles(np.concatenate([transforms, behind[None]]), roi)
     assert (unculled[16] == BACKGROUND).all()

@@ -31,15 +31,6 @@ def unit_sphere(subdivisions: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return m.vertices.astype(np.float32), m.faces.astype(np.int32)
 
 
-def bounding_box(kind: int) -> tuple[np.ndarray, np.ndarray]:
-    """The box around a unit primitive: [-1, 1]^3 for the sphere, [-1, 1]^2 x [0, 1] for the cylinder
-    (the renderer widens it to the cone's larger radius). Vertices (8, 3) float32, outward-wound faces
-    (12, 3) int32: the proxy through which the depth renderer ray-casts the exact surface."""
-    m = trimesh.creation.box(extents=(2.0, 2.0, 2.0 if kind == SPHERE else 1.0))
-    v = m.vertices + (0.0 if kind == SPHERE else np.array([0.0, 0.0, 0.5]))
-    return v.astype(np.float32), m.faces.astype(np.int32)
-
-
 def unit_cylinder(sections: int = 12, taper: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Closed (truncated-cone) cylinder, base radius 1 at z=0, top radius ``taper`` at z=1.
 

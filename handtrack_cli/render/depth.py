@@ -12,7 +12,8 @@ process, see :func:`select_backend`):
   into a neighbouring tile. Depth is the linear eye z (metres along the
   optical axis) written by the fragment shader into an R32F attachment of
   the renderer's own framebuffer object: exact, no decoding of the
-  non-linear depth buffer. Shaders: ``shaders/depth_tiles.vert|frag``.
+  non-linear depth buffer. Shaders: ``shaders/depth_raycast.vert|frag`` (the
+  exact primitives, the default) and ``shaders/depth_tiles.vert|frag`` (meshes).
 * :class:`ShadedRenderer` -- a lit colour render (plus depth) of the posed
   model and extra meshes through pyrender's scene renderer, for overlay
   videos and synthetic RGB. One scene whose nodes are updated per call.
@@ -60,6 +61,10 @@ def _shader_source(name: str) -> str:
 # instance record: 12 floats of the 3x4 transform, taper, tile index
 _INSTANCE_FLOATS = 14
 
+# a ray-cast primitive's proxy: the corners of its screen rectangle (0 | 1, 0 | 1), two triangles
+_RECTANGLE = (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32),
+              np.array([[0, 1, 2], [2, 1, 3]], np.int32))
+
 
 def _det3(m: np.ndarray) -> np.ndarray:
     """Determinants (...,) of 3x3 matrices (..., 3, 3), in float64 by the rule of Sarrus (only their signs
@@ -79,6 +84,7 @@ class _DepthGL:
         from OpenGL import GL
 
         self.GL = GL
+        self.raycast = r.raycast
         limit = int(GL.glGetIntegerv(GL.GL_MAX_RENDERBUFFER_SIZE))
         if max(r.grid_size) > limit or max(r.width, r.height) > limit:
             raise RenderError(f"framebuffer {r.grid_size} exceeds this GL's limit of {limit} pixels")
@@ -90,7 +96,7 @@ class _DepthGL:
                 programs[key] = self._program(r.backend, key)
             program, uniforms = programs[key]
             if r.raycast:
-                verts, faces = primitives.bounding_box(kind)
+                verts, faces = _RECTANGLE
             else:
                 verts, faces = primitives.unit_sphere() if kind == primitives.SPHERE else primitives.unit_cylinder()
             vao = GL.glGenVertexArrays(1)
@@ -130,14 +136,15 @@ class _DepthGL:
             text = _shader_source(name)
             if raycast_kind is None:
                 return text
-            head, rest = text.split("\n", 1)  # the defines go right after #version
+            head, rest = text.split("\n", 1)  # the define goes right after #version
             shape = "RAYCAST_SPHERE" if raycast_kind == primitives.SPHERE else "RAYCAST_CONE"
-            return f"{head}\n#define RAYCAST\n#define {shape}\n{rest}"
+            return f"{head}\n#define {shape}\n{rest}"
 
+        stem = "depth_tiles" if raycast_kind is None else "depth_raycast"
         try:
             program = shaders.compileProgram(
-                shaders.compileShader(source("depth_tiles.vert"), GL.GL_VERTEX_SHADER),
-                shaders.compileShader(source("depth_tiles.frag"), GL.GL_FRAGMENT_SHADER),
+                shaders.compileShader(source(f"{stem}.vert"), GL.GL_VERTEX_SHADER),
+                shaders.compileShader(source(f"{stem}.frag"), GL.GL_FRAGMENT_SHADER),
                 validate=False)
         except (RuntimeError, GL.GLError) as e:
             raise RenderError(f"depth shaders do not compile on {backend}: {str(e)[:300]}") from None
@@ -178,19 +185,25 @@ class _DepthGL:
         GL.glViewport(0, 0, fw, fh)
         GL.glEnable(GL.GL_SCISSOR_TEST)
         GL.glScissor(0, 0, fw, used_h)
-        # The primitives are closed, outward-wound surfaces: drawing only the faces turned to the
-        # camera gives the same depth at about half the rasteriser's work. A mirrored transform
-        # (det < 0, left hands) turns its winding round; a pass mixing both signs is not culled.
-        det = _det3(transforms[:, :, :3, :3])
-        if (det > 0).all() or (det < 0).all():
-            GL.glEnable(GL.GL_CULL_FACE)
-            GL.glCullFace(GL.GL_FRONT if (det > 0).all() else GL.GL_BACK)
-        else:
+        if self.raycast:
+            # screen rectangles, whose pixels outside the tile the fragment shader drops: neither culled nor clipped
             GL.glDisable(GL.GL_CULL_FACE)
+            for i in range(4):
+                GL.glDisable(GL.GL_CLIP_DISTANCE0 + i)
+        else:
+            # The meshes are closed, outward-wound surfaces: drawing only the faces turned to the
+            # camera gives the same depth at about half the rasteriser's work. A mirrored transform
+            # (det < 0, left hands) turns its winding round; a pass mixing both signs is not culled.
+            det = _det3(transforms[:, :, :3, :3])
+            if (det > 0).all() or (det < 0).all():
+                GL.glEnable(GL.GL_CULL_FACE)
+                GL.glCullFace(GL.GL_FRONT if (det > 0).all() else GL.GL_BACK)
+            else:
+                GL.glDisable(GL.GL_CULL_FACE)
+            for i in range(4):  # gl_ClipDistance keeps each mesh in its tile
+                GL.glEnable(GL.GL_CLIP_DISTANCE0 + i)
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDepthFunc(GL.GL_LESS)
-        for i in range(4):
-            GL.glEnable(GL.GL_CLIP_DISTANCE0 + i)
         GL.glClearColor(BACKGROUND, 0.0, 0.0, 0.0)
         GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
@@ -239,9 +252,10 @@ class DepthRenderer:
     in several passes); ``backend`` 'osmesa' or 'egl'; ``z_near``, ``z_far``
     clipping planes in metres. ``raycast``: every primitive is drawn exactly,
     by casting each pixel's ray against the sphere or truncated cone through
-    the primitive's bounding box (12 triangles), instead of as a mesh (an
-    80-triangle icosphere, a 48-triangle 12-sided cone); llvmpipe's pass is
-    bound by the number of triangles, so this is the faster one too.
+    the rectangle that holds the primitive's projection (2 triangles, exact
+    from the projected conics: ``shaders/depth_raycast.vert``), instead of as
+    a mesh (an 80-triangle icosphere, a 48-triangle 12-sided cone); llvmpipe's
+    pass is bound by the number of triangles, so this is the faster one too.
 
     The GL context is created lazily, in the process that first renders, so
     a renderer may be built in a parent and used in worker processes: send it

@@ -1,5 +1,6 @@
 #version 330 core
-// Many hypotheses in one pass (thesis 3.4; FORTH's tiled rendering).
+// Mesh primitives, many hypotheses in one pass (thesis 3.4; FORTH's tiled
+// rendering; `render.raycast = false`; depth_raycast.vert draws them exactly).
 //
 // One instance = one primitive of one hypothesis. Its affine transform maps
 // the unit primitive (primitives.py) into the OpenCV camera frame (metres,
@@ -26,16 +27,6 @@ uniform int grid_cols;     // tiles per framebuffer row
 uniform vec2 depth_range;  // z_near, z_far, metres
 
 out float eye_z;           // metres along the optical axis
-#ifdef RAYCAST
-// RAYCAST: the instance is drawn through its bounding box (the proxy): the
-// unit sphere's cube [-1, 1]^3 or the truncated cone's box [-r, r]^2 x [0, 1],
-// r = max(1, taper). The fragment shader casts the eye's ray against the exact
-// surface in the primitive's own frame, so ellipsoids and elliptic cones are
-// exact too.
-out vec3 local_point;      // the proxy's surface point, primitive frame
-flat out vec3 local_eye;   // the camera centre, primitive frame
-flat out float cone_taper; // top/base radius ratio
-#endif
 
 out gl_PerVertex {
     vec4 gl_Position;
@@ -44,20 +35,10 @@ out gl_PerVertex {
 
 void main() {
     vec3 p = position;
-#ifdef RAYCAST
-    p.xy *= max(1.0, taper);       // the proxy box of the cone (spheres: taper 1)
-#else
     p.xy *= mix(1.0, taper, p.z);  // truncated cone: radius 1 at z = 0, taper at z = 1
-#endif
     vec4 q = vec4(p, 1.0);
     vec3 c = vec3(dot(row0, q), dot(row1, q), dot(row2, q));
     eye_z = c.z;
-#ifdef RAYCAST
-    mat3 a = transpose(mat3(row0.xyz, row1.xyz, row2.xyz));
-    local_point = p;
-    local_eye = inverse(a) * -vec3(row0.w, row1.w, row2.w);
-    cone_taper = taper;
-#endif
 
     // clip coordinates in the tile (w = Z)
     float xt = (2.0 * camera.x * c.x + (2.0 * camera.z + 1.0) * c.z) / tile_size.x - c.z;
