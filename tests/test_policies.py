@@ -209,6 +209,9 @@ def test_forearm_cut_removes_the_pixels_beyond_the_wrist_along_either_axis():
     assert np.array_equal(cut.depth_mm[:71], obs.depth_mm[:71]) and not cut.depth_mm[71:].any()
     assert cut.skin is obs.skin and cut.hand_found
     assert obs.mask[71:, 5:].all() and obs.depth_mm[71:, 5:].all()  # the input is not changed
+    # the centre the loss test and a re-initialisation use is that of the hand left, not of the forearm cut off
+    vs, us = np.nonzero(cut.depth_mm)
+    assert np.allclose(cut.centroid_m, np.median(intr.backproject(us, vs, cut.depth_mm[vs, us] / 1e3), axis=0))
     # the same hand pointing right (MCP at (70, 60)): the columns u < 30 are beyond its wrist
     keypoints[9, :2] = intr.backproject(np.array(70.0), np.array(60.0), np.array(0.5))[:2]
     cut = cut_forearm(obs, keypoints, intr, 0.01)

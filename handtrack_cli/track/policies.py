@@ -16,6 +16,7 @@ import dataclasses
 
 import numpy as np
 
+from .._reductions import column_medians
 from ..camera import Intrinsics
 from ..config import TrackingConfig
 from ..observe import Observation
@@ -122,8 +123,11 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     The hand model has no forearm, so forearm skin in S_O pulls the silhouette
     term towards the elbow. With the previous pose's keypoints (21, 3), pixels
     farther than ``margin_m`` beyond the wrist along the wrist -> middle MCP
-    axis (measured in the image at the wrist's depth) leave S_O and D_O; a
-    negative ``margin_m`` puts the cut that far inside the palm (so a wrist
+    axis (measured in the image at the wrist's depth) leave S_O and D_O, and
+    ``centroid_m`` becomes the centre of the D_O left (what the loss test and a
+    re-initialisation compare the model with: an arm stub the isolation kept
+    drags the whole blob's centre down the arm, most as the hand turns edge-on);
+    a negative ``margin_m`` puts the cut that far inside the palm (so a wrist
     that slid down the arm is not kept there by the stub the cut leaves).
     Nothing is cut when the axis points at the camera (shorter than 10 pixels).
     The work is done in ``obs.bbox``, where S_O and D_O lie (the whole image without one).
@@ -146,7 +150,12 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     mask, depth_mm = np.zeros_like(obs.mask), np.zeros_like(obs.depth_mm)
     mask[box] = kept
     depth_mm[box] = np.where(keep, obs.depth_mm[box], np.float32(0.0))
-    return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm)
+    ys, xs = np.nonzero(kept & (depth_mm[box] > 0))
+    if len(ys) == 0:
+        return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm)
+    z = depth_mm[box][ys, xs].astype(np.float64) * 1e-3
+    centre = column_medians(intrinsics.backproject(xs + x0, ys + y0, z))
+    return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm, centroid_m=centre)
 
 
 def forearm_margin(curl: float, open_m: float, fist_m: float) -> float:
