@@ -135,8 +135,8 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
         found += obs.hand_found
         write_observation(output, item.index, obs)
         if item.index in sheet_at:
-            view = None
-            if item.rgb is None and cfg.landmarks.enabled and cfg.landmarks.depth_picture and obs.hand_found:
+            view = None  # without colour, what the landmark network is shown (None with the depth picture off)
+            if item.rgb is None and cfg.landmarks.enabled and obs.hand_found:
                 view = network_picture(cfg.landmarks, s.intrinsics, None, item.depth, obs.mask)
             rows.append(sheet_tile(item, obs, item.index, (cfg.segment.depth_min_m, cfg.segment.depth_max_m),
                                    view))

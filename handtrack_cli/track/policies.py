@@ -16,10 +16,9 @@ import dataclasses
 
 import numpy as np
 
-from .._reductions import column_medians
 from ..camera import Intrinsics
 from ..config import TrackingConfig
-from ..observe import Observation
+from ..observe import Observation, robust_centre
 from ..pose import MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
 from ..rotations import quat_from_axis_angle, quat_multiply, quaternion_to_matrix
 from .pso import disturbed_copies
@@ -150,12 +149,10 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     mask, depth_mm = np.zeros_like(obs.mask), np.zeros_like(obs.depth_mm)
     mask[box] = kept
     depth_mm[box] = np.where(keep, obs.depth_mm[box], np.float32(0.0))
-    ys, xs = np.nonzero(kept & (depth_mm[box] > 0))
-    if len(ys) == 0:
-        return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm)
-    z = depth_mm[box][ys, xs].astype(np.float64) * 1e-3
-    centre = column_medians(intrinsics.backproject(xs + x0, ys + y0, z))
-    return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm, centroid_m=centre)
+    vs, us = np.nonzero(depth_mm[box])
+    centre = robust_centre(intrinsics.backproject(us + x0, vs + y0, depth_mm[box][vs, us].astype(np.float64) * 1e-3))
+    return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm,
+                               centroid_m=obs.centroid_m if centre is None else centre)
 
 
 def forearm_margin(curl: float, open_m: float, fist_m: float) -> float:
