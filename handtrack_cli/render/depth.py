@@ -125,6 +125,21 @@ class _DepthGL:
         GL.glBindVertexArray(0)
         self.fbos: dict[tuple[int, int], tuple] = {}
         self.read = {}  # (w, h) -> read-back array
+        # State that never changes in this context is set once here; what a pass may change
+        # (framebuffer, uniforms, culling) is set only when it differs from the last pass's.
+        GL.glEnable(GL.GL_SCISSOR_TEST)  # the clear touches only the tile rows in use
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glClearColor(BACKGROUND, 0.0, 0.0, 0.0)
+        GL.glClearDepth(1.0)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
+        for i in range(4):  # gl_ClipDistance keeps each mesh in its tile; ray-cast rectangles need none
+            (GL.glDisable if self.raycast else GL.glEnable)(GL.GL_CLIP_DISTANCE0 + i)
+        # ray-cast rectangles, whose pixels outside the tile the fragment shader drops, are never culled
+        GL.glDisable(GL.GL_CULL_FACE)
+        self.cull = None  # the face culled in the last pass (meshes), None: culling off
+        self.bound = None  # the framebuffer size bound in the last pass
+        self.uniforms_set = {}  # program -> the (layout, camera) its uniforms hold
 
     def _program(self, backend: str, raycast_kind: int | None) -> tuple[int, dict]:
         """The depth program and its uniform locations: mesh primitives (``raycast_kind`` None) or the
@@ -181,50 +196,46 @@ class _DepthGL:
         p = len(transforms)
         fbo, out = self.framebuffer(fw, fh)
         used_h = rows_used * th
-        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fbo)
-        GL.glViewport(0, 0, fw, fh)
-        GL.glEnable(GL.GL_SCISSOR_TEST)
-        GL.glScissor(0, 0, fw, used_h)
-        if self.raycast:
-            # screen rectangles, whose pixels outside the tile the fragment shader drops: neither culled nor clipped
-            GL.glDisable(GL.GL_CULL_FACE)
-            for i in range(4):
-                GL.glDisable(GL.GL_CLIP_DISTANCE0 + i)
-        else:
+        if self.bound != (fw, fh):
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fbo)
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+            GL.glViewport(0, 0, fw, fh)
+            self.bound = (fw, fh)
+        if not self.raycast:
             # The meshes are closed, outward-wound surfaces: drawing only the faces turned to the
             # camera gives the same depth at about half the rasteriser's work. A mirrored transform
             # (det < 0, left hands) turns its winding round; a pass mixing both signs is not culled.
             det = _det3(transforms[:, :, :3, :3])
-            if (det > 0).all() or (det < 0).all():
-                GL.glEnable(GL.GL_CULL_FACE)
-                GL.glCullFace(GL.GL_FRONT if (det > 0).all() else GL.GL_BACK)
-            else:
-                GL.glDisable(GL.GL_CULL_FACE)
-            for i in range(4):  # gl_ClipDistance keeps each mesh in its tile
-                GL.glEnable(GL.GL_CLIP_DISTANCE0 + i)
-        GL.glEnable(GL.GL_DEPTH_TEST)
-        GL.glDepthFunc(GL.GL_LESS)
-        GL.glClearColor(BACKGROUND, 0.0, 0.0, 0.0)
-        GL.glClearDepth(1.0)
+            cull = GL.GL_FRONT if (det > 0).all() else GL.GL_BACK if (det < 0).all() else None
+            if cull != self.cull:
+                if cull is None:
+                    GL.glDisable(GL.GL_CULL_FACE)
+                else:
+                    GL.glEnable(GL.GL_CULL_FACE)
+                    GL.glCullFace(cull)
+                self.cull = cull
+        GL.glScissor(0, 0, fw, used_h)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        layout = (fw, fh, tw, th, cols, depth_range)
+        lens = (camera.fx, camera.fy, camera.cx, camera.cy)
         for program, loc, vao, ivbo, count, idx, inst in self.kinds:
             GL.glUseProgram(program)
-            GL.glUniform4f(loc["camera"], camera.fx, camera.fy, camera.cx, camera.cy)
-            GL.glUniform2f(loc["tile_size"], tw, th)
-            GL.glUniform2f(loc["grid_scale"], tw / fw, th / fh)
-            GL.glUniform1i(loc["grid_cols"], cols)
-            GL.glUniform2f(loc["depth_range"], *depth_range)
+            held = self.uniforms_set.get(program)
+            if held is None or held[0] != layout:
+                GL.glUniform2f(loc["tile_size"], tw, th)
+                GL.glUniform2f(loc["grid_scale"], tw / fw, th / fh)
+                GL.glUniform1i(loc["grid_cols"], cols)
+                GL.glUniform2f(loc["depth_range"], *depth_range)
+            if held is None or held != (layout, lens):
+                GL.glUniform4f(loc["camera"], *lens)
+                self.uniforms_set[program] = (layout, lens)
             n = len(idx)
             inst[:p, :, :12] = transforms[:, idx, :3, :].reshape(p, n, 12)
             GL.glBindVertexArray(vao)
             GL.glBindBuffer(GL.GL_ARRAY_BUFFER, ivbo)
             GL.glBufferSubData(GL.GL_ARRAY_BUFFER, 0, p * n * 4 * _INSTANCE_FLOATS, inst)
             GL.glDrawElementsInstanced(GL.GL_TRIANGLES, count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0), p * n)
-        GL.glBindVertexArray(0)
-        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
-        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
         GL.glReadPixels(0, 0, fw, used_h, GL.GL_RED, GL.GL_FLOAT, out[:used_h])
-        GL.glDisable(GL.GL_SCISSOR_TEST)
         return out[:used_h]
 
     def close(self) -> None:
