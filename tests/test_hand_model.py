@@ -44,6 +44,8 @@ from handtrack_cli.pose import (
 from handtrack_cli.rotations import (
     joint_pose_matrix,
     matrix_to_quaternion,
+    quat_from_axis_angle,
+    quat_multiply,
     quaternion_to_matrix,
     rotation_x,
     rotation_y,
@@ -320,6 +322,30 @@ def test_batched_equals_one_pose_at_a_time(handedness):
         np.testing.assert_allclose(batch.keypoints[i], one.keypoints[0], atol=1e-14)
         np.testing.assert_allclose(batch.keypoints[i], reference_keypoints(d, pose, handedness == "left"),
                                    atol=1e-12)
+
+
+@pytest.mark.parametrize("handedness", ["right", "left"])
+def test_keypoint_jacobian_is_the_derivative_of_the_keypoints(handedness):
+    """The analytic Jacobian matches central differences of the forward kinematics: camera-frame rotation
+    vector (q -> q(dr) q), wrist position, and every joint angle (a PIP moving its DIP too)."""
+    m = HandModel.load(handedness=handedness, finger_scales=[1.1, 0.9, 1.0, 1.05, 0.95])
+    poses = random_poses(6, seed=11)
+    jac = m.keypoint_jacobian(m.forward(poses))
+    eps = 1e-6
+    numeric = np.empty_like(jac)
+    for k in range(22):
+        moved = []
+        for sign in (1.0, -1.0):
+            p = poses.copy()
+            if k < 3:
+                axis = np.zeros(3)
+                axis[k] = 1.0
+                p[:, :4] = quat_multiply(np.broadcast_to(quat_from_axis_angle(axis, sign * eps), (6, 4)), poses[:, :4])
+            else:
+                p[:, k + 1] += sign * eps  # the position, then the angles: pose index = column + 1
+            moved.append(m.forward(p).keypoints)
+        numeric[..., k] = (moved[0] - moved[1]) / (2 * eps)
+    np.testing.assert_allclose(jac, numeric, atol=1e-8)
 
 
 # --- shape ---------------------------------------------------------------------------------------

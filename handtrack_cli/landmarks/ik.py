@@ -5,9 +5,9 @@ Minimises, per variant b, ``sum_k w_k |FK(h_b)_k - x_k|^2`` (metres squared)
 plus a weak prior ``(prior_m_per_rad |theta - theta_0|)^2`` that keeps the
 joint angles near the start where the targets do not tell them apart, by
 Levenberg-Marquardt on the project's batched forward kinematics
-(:meth:`~handtrack_cli.model.HandModel.forward`): the Jacobian is numeric
-(forward differences of all 22 (or 23) parameters of all variants in one
-forward call), the step is solved for all variants at once, rotations are
+(:meth:`~handtrack_cli.model.HandModel.forward`): the Jacobian is exact
+(:meth:`~handtrack_cli.model.HandModel.keypoint_jacobian`, from the same
+forward call as the residuals), the step is solved for all variants at once, rotations are
 updated multiplicatively (a small rotation vector in the camera frame), and
 every step is projected into the pose space (angles clamped to their limits;
 parameters pinned at a limit by the gradient are held there).
@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model.hand import Kinematics
 from ..pose import ANGLES, N_POSE, project_to_pose_space
 from ..rotations import matrix_to_quaternion, quat_from_axis_angle, quat_multiply, vector_norm
 
@@ -65,23 +66,40 @@ def _apply(poses: np.ndarray, scales: np.ndarray, delta: np.ndarray, fit_scale: 
     return out, s
 
 
-def _keypoints(model, poses: np.ndarray, scales: np.ndarray) -> np.ndarray:
-    """(..., 21, 3) keypoints of poses (..., 23) with the hand scaled by ``scales`` (...,) about the wrist."""
-    shape = poses.shape[:-1]
-    kp = model.forward(poses.reshape(-1, N_POSE)).keypoints.reshape(*shape, 21, 3)
-    wrist = poses[..., None, 4:7]
-    return wrist + scales[..., None, None] * (kp - wrist)
+def _scaled(kp: np.ndarray, poses: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """Keypoints ``kp`` (B, 21, 3) of poses (B, 23) with the hand scaled by ``scales`` (B,) about the wrist."""
+    wrist = poses[:, None, 4:7]
+    return wrist + scales[:, None, None] * (kp - wrist)
+
+
+def _jacobian(model, kin, poses: np.ndarray, scales: np.ndarray, sw: np.ndarray, mu: float, fit_scale: bool
+              ) -> np.ndarray:
+    """(B, n, 63 + 16): derivatives of the weighted residuals (keypoints, then the angle prior) with respect
+    to the n = 22 (23 with ``fit_scale``) parameters of :func:`_apply`, at ``kin`` = the forward kinematics of
+    ``poses`` (B, 23) with ``scales`` (B,) and square-root weights ``sw`` (B, 21, 1)."""
+    b = len(poses)
+    n = 23 if fit_scale else 22
+    jac = np.empty((b, 21, 3, n))
+    jac[..., :22] = model.keypoint_jacobian(kin)
+    # scaled about the wrist: rotations and angles scale, the wrist's own position does not
+    jac[..., :3] *= scales[:, None, None, None]
+    jac[..., 6:22] *= scales[:, None, None, None]
+    if fit_scale:
+        jac[..., 22] = kin.keypoints - poses[:, None, 4:7]
+    prior = np.zeros((b, n, 16))
+    prior[:, np.arange(6, 22), np.arange(16)] = mu
+    return np.concatenate([(sw[..., None] * jac).reshape(b, 63, n).transpose(0, 2, 1), prior], axis=2)
 
 
 def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarray | None = None,
              iterations: int = 20, fit_scale: bool = False, initial_scale: np.ndarray | float = 1.0,
-             prior_m_per_rad: float = 0.002, step_m: float = 1e-4, tolerance_m: float = 1e-5) -> IKResult:
+             prior_m_per_rad: float = 0.002, tolerance_m: float = 1e-5) -> IKResult:
     """Fit B variants: ``targets`` (21, 3) or (B, 21, 3) metres (NaN rows are ignored),
     ``initial`` (B, 23) start poses, ``weights`` (21,) or (B, 21) per keypoint (default 1).
 
     ``fit_scale`` also fits the hand's scale (relative to ``model``), starting at
-    ``initial_scale``; ``iterations`` LM steps at most; ``step_m`` the finite-difference step
-    (metres, radians for angles); stops when no variant's RMS improves by ``tolerance_m``.
+    ``initial_scale``; ``iterations`` LM steps at most; stops when no variant's RMS improves by
+    ``tolerance_m``.
     """
     init = project_to_pose_space(np.atleast_2d(np.asarray(initial, dtype=np.float64)), model)
     b = len(init)
@@ -96,25 +114,19 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
     mu = prior_m_per_rad
 
     def residuals(poses, scales):
-        r = (sw * (_keypoints(model, poses, scales) - x)).reshape(len(poses), -1)
-        return np.concatenate([r, mu * (poses[:, ANGLES] - theta0)], axis=1)
+        kin = model.forward(poses)
+        r = (sw * (_scaled(kin.keypoints, poses, scales) - x)).reshape(len(poses), -1)
+        return np.concatenate([r, mu * (poses[:, ANGLES] - theta0)], axis=1), kin
 
     poses = init
     scales = np.broadcast_to(np.asarray(initial_scale, dtype=np.float64), (b,)).copy()
     lam = np.full(b, 1e-3)
-    r = residuals(poses, scales)
+    r, kin = residuals(poses, scales)
     cost = (r * r).sum(axis=1)
     eye = np.eye(n)
     lower, upper = model.lower[ANGLES], model.upper[ANGLES]
     for _ in range(iterations):
-        # numeric Jacobian: every parameter of every variant in one batched forward pass
-        deltas = np.zeros((b, n, n))
-        deltas[:, np.arange(n), np.arange(n)] = step_m
-        p_j, s_j = _apply(np.repeat(poses[:, None], n, axis=1), np.repeat(scales[:, None], n, axis=1), deltas,
-                          fit_scale)
-        r_j = (sw[:, None] * (_keypoints(model, p_j, s_j) - x[:, None])).reshape(b, n, -1)
-        r_j = np.concatenate([r_j, mu * (p_j[..., ANGLES] - theta0[:, None])], axis=2)
-        jac = (r_j - r[:, None]) / step_m  # (B, n, m)
+        jac = _jacobian(model, kin, poses, scales, sw, mu, fit_scale)  # (B, n, m), exact
         g = np.einsum("bnm,bm->bn", jac, r)
         # angles at a limit that the gradient pushes further out are held
         ang = poses[:, ANGLES]
@@ -129,18 +141,21 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
         cand_p, cand_s = _apply(poses, scales, step, fit_scale)
         cand_p = project_to_pose_space(cand_p, model)
         cand_s = np.clip(cand_s, 0.5, 2.0)
-        r_c = residuals(cand_p, cand_s)
+        r_c, kin_c = residuals(cand_p, cand_s)
         cost_c = (r_c * r_c).sum(axis=1)
         better = cost_c < cost
         improvement = np.where(better, cost - cost_c, 0.0)
         poses = np.where(better[:, None], cand_p, poses)
         scales = np.where(better, cand_s, scales)
         r = np.where(better[:, None], r_c, r)
+        kin = Kinematics(np.where(better[:, None, None], kin_c.keypoints, kin.keypoints),
+                         np.where(better[:, None, None, None], kin_c.joint_transforms, kin.joint_transforms),
+                         kin.primitive_shapes)
         cost = np.where(better, cost_c, cost)
         lam = np.where(better, lam / 3.0, lam * 4.0)
         if np.all(improvement < tolerance_m ** 2 * max(1.0, w.sum(axis=1).max())) and np.all(better | (lam > 1e6)):
             break
-    kp = _keypoints(model, poses, scales)
+    kp = _scaled(kin.keypoints, poses, scales)
     err = np.where(missing, np.nan, np.linalg.norm(kp - x, axis=2))
     wsum = w.sum(axis=1)
     rms = np.sqrt(np.nansum(w * np.nan_to_num(err) ** 2, axis=1) / np.maximum(wsum, 1e-12))

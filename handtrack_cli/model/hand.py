@@ -95,6 +95,7 @@ _L2_FE = np.array([9, 13, 16, 19, 22])  # thumb MCP / PIP FE
 _L3_FE = np.array([10, 13, 16, 19, 22])  # thumb IP / (PIP, times 2/3 = DIP)
 _TIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 _JOINT_KEYPOINTS = np.array([i for i, n in enumerate(KEYPOINT_NAMES) if not n.endswith("_tip")])
+_FINGER_KEYPOINTS = 1 + 4 * np.arange(5)[:, None] + np.arange(4)  # (5, 4): CMC/MCP .. tip of each finger
 
 # --- the 37 primitives and the 38-node tree (fig. 3.9) -------------------------------------------
 _FINGER_PARTS = (("mcp", SPHERE), ("proximal", CYLINDER), ("pip", SPHERE), ("middle", CYLINDER),
@@ -130,6 +131,14 @@ def _node_parents() -> tuple[int, ...]:
 
 NODE_PARENTS = _node_parents()
 MIRROR_X = np.diag([-1.0, 1.0, 1.0, 1.0])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of vectors (..., 3), broadcast (``np.cross`` without its axis bookkeeping, which costs more
+    than the product at these sizes)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def _translation(x: float, y: float, z: float) -> np.ndarray:
@@ -340,6 +349,42 @@ class HandModel:
     def keypoints(self, poses: np.ndarray) -> np.ndarray:
         """Only the keypoints: (P, 21, 3) metres, camera frame."""
         return self.forward(poses).keypoints
+
+    def keypoint_jacobian(self, kin: Kinematics) -> np.ndarray:
+        """Exact derivatives of the keypoints of ``kin`` (a :meth:`forward` result of P poses).
+
+        Returns (P, 21, 3, 22) metres per unit of: a small rotation vector applied in the camera frame
+        before the hand's orientation (3, radians: the quaternion becomes ``q(dr) q``), the wrist
+        position (3, metres), and the 16 joint angles in pose order (radians; a PIP angle moves its
+        DIP too, by ``dip_per_pip``). A joint turning by d(theta) about its world axis a through its
+        centre c moves every point x beyond it by d(theta) a x (x - c); a left hand's mirrored frames
+        turn that cross product's sign.
+        """
+        kp, joints = kin.keypoints, kin.joint_transforms
+        p = len(kp)
+        jac = np.zeros((p, 21, 3, 22))
+        d = kp - joints[:, None, 0, :3, 3]  # from the wrist
+        # q(dr) q: x -> wrist + dr x (x - wrist); column i of -[d]x is e_i x d
+        jac[..., 0, 1], jac[..., 0, 2] = d[..., 2], -d[..., 1]
+        jac[..., 1, 0], jac[..., 1, 2] = -d[..., 2], d[..., 0]
+        jac[..., 2, 0], jac[..., 2, 1] = d[..., 1], -d[..., 0]
+        jac[..., [0, 1, 2], [3, 4, 5]] = 1.0
+        sign = -1.0 if self.handedness == "left" else 1.0
+        finger_kp = kp[:, _FINGER_KEYPOINTS]  # (P, 5, 4, 3)
+        g1, g2, g3 = (joints[:, list(level)] for level in _LEVELS)  # (P, 5, 4, 4) each
+        # the AA axis is the z axis of the frame before R_Z(AA) R_X(FE): g0 L1's
+        aa_axis = np.einsum("pij,fj->pfi", joints[:, 0, :3, :3], self._rest_levels[0][:, :3, 2])
+        angles = jac[..., 6:]  # (P, 21, 3, 16), a view
+        for level, g, axis, column, gain in (
+                (0, g1, aa_axis, _L1_AA, 1.0), (0, g1, g1[..., :3, 0], _L1_FE, 1.0),
+                (1, g2, g2[..., :3, 0], _L2_FE, 1.0),
+                (2, g3, g3[..., :3, 0], _L3_FE, self._l3_gain)):  # four joint kinds, not particles
+            turn = _cross(axis[:, :, None], finger_kp - g[:, :, None, :3, 3])  # (P, 5, 4, 3)
+            turn[:, :, :level] = 0.0  # the keypoints before the joint stay
+            # (finger, keypoint) pairs and each finger's angle column: indexed (5, 4, P, 3)
+            angles[:, _FINGER_KEYPOINTS, :, column[:, None] - 7] += (
+                turn.transpose(1, 2, 0, 3) * (sign * np.broadcast_to(gain, (5,)))[:, None, None, None])
+        return jac
 
     # -- meshes and descriptions --
     def mesh(self, pose: np.ndarray, resolution: int = 3) -> trimesh.Trimesh:
