@@ -604,6 +604,32 @@ def test_real_hand_model_tiles_match_full_frame_and_stay_bounded(hand, raycast):
         assert rss_mb() - before < 20
 
 
+@pytest.mark.parametrize("raycast", [False, True])
+def test_a_pass_does_not_depend_on_the_passes_before_it(hand, raycast):
+    """The GL state a pass leaves (framebuffer, tile layout, camera uniforms, culling) is set again when the
+    next pass needs another: interleaved full frames, two boxes and a left hand's mirrored (unculled) pass
+    give each pass's depth exactly as a fresh renderer does."""
+    from handtrack_cli.bench import benchmark_hypotheses
+    from handtrack_cli.camera import KINECT_V1
+
+    transforms, keypoints = benchmark_hypotheses(hand, 16, seed=4)
+    near = Roi.around(KINECT_V1.project(keypoints), 0.1, (640, 480), aspect=1.0)
+    wide = Roi.around(KINECT_V1.project(keypoints), 0.6, (640, 480), aspect=1.0)
+    mirrored = transforms @ np.diag([-1.0, 1.0, 1.0, 1.0])
+    jobs = [("tiles", transforms, near), ("full", transforms[3], None), ("tiles", transforms[:5], wide),
+            ("tiles", mirrored, near), ("full", mirrored[0], None), ("tiles", transforms, near)]
+
+    def draw(r, kind, t, roi):
+        return r.render_tiles(t, roi) if kind == "tiles" else r.render_full(t)
+
+    with DepthRenderer(hand, 640, 480, KINECT_V1, tile=(64, 64), max_tiles=16, raycast=raycast) as shared:
+        interleaved = [draw(shared, *job) for job in jobs]
+    for job, got in zip(jobs, interleaved):
+        with DepthRenderer(hand, 640, 480, KINECT_V1, tile=(64, 64), max_tiles=16, raycast=raycast) as fresh:
+            assert np.array_equal(got, draw(fresh, *job)), job[0]
+    assert (interleaved[0] > 0).mean() > 0.15 and (interleaved[1] > 0).mean() > 0.005
+
+
 @pytest.mark.parametrize("handedness", ["right", "left"])
 def test_culled_pass_equals_unculled_pass(handedness):
     """Back-face culling of the meshes (`render.raycast = false`; a pass whose transforms' determinants share one
