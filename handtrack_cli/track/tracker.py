@@ -515,6 +515,15 @@ class Tracker:
                 # (an edge-on hand) must not pull a good fit away from the depth
                 if self._depth_score(retry) < self._depth_score(swarm):
                     swarm, status = retry, STATUS_REINITIALISED
+            elif not backward and self._probe_due(swarm, obs, sight.frame_index, flm):
+                probe = self._initialise_from_orientations(obs, rng)
+                # judged by the frame's whole objective (F + lambda_4 E_lm with landmarks): a face in S_O can
+                # give a pose on it a lower F, but not one near the landmarks
+                both = self._optimise(np.vstack([swarm.best, probe.best]), obs, rng, generations=0, flm=flm)
+                if both.scores[1] < both.scores[0]:
+                    log.debug("frame %d: the blob's orientations scored %.3f against the track's %.3f",
+                              sight.frame_index, both.scores[1], both.scores[0])
+                    swarm, status = probe, STATUS_REINITIALISED
         if self._refine_scale_pending and not backward:
             swarm = self._refine_scale(swarm, obs, rng, flm, sight.frame_index)
         pose = swarm.best.astype(np.float32)
@@ -638,6 +647,18 @@ class Tracker:
             log.debug("frame lost: F %.3f jumped against the last frames' %s", f, list(self._recent_f))
             return True
         return False
+
+    def _probe_due(self, swarm: Swarm, obs: Observation, frame_index: int, flm: FrameLandmarks | None) -> bool:
+        """Whether a tracked frame is also searched from the blob's orientations (``landmarks.probe_above``,
+        ``probe_every``): its F is high, though no loss test fired, and the network did not find the hand in
+        colour (its landmarks hold the fit; those of the shaded depth are weaker). Never for the thesis's
+        tracker."""
+        lc = self.cfg.landmarks
+        if flm is not None and flm.found and not flm.from_depth:
+            return False  # the network found the hand in colour, and the model is not far from it (else: lost)
+        return (self.landmarks is not None and lc.probe_above > 0 and frame_index % lc.probe_every == 0
+                and self.cfg.init.place_at_blob and lc.blob_orientations and obs.centroid_m is not None
+                and self._depth_score(swarm) > lc.probe_above)
 
     # -- (re-)initialisation from the blob --
     def blob_poses(self, obs: Observation) -> list[np.ndarray]:
