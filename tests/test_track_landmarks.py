@@ -130,6 +130,20 @@ def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
     assert abs(learned["hand_scale"] - 1.05) < 0.06, learned
 
 
+def _flipped_start():
+    """The example session, its ground truth, frame 1's true pose (23,) and that pose turned palm-away about
+    the hand's long axis through its keypoints' centre (a wrong basin the depth terms alone keep)."""
+    from handtrack_cli.io import Session, read_ground_truth
+    from handtrack_cli.rotations import quat_from_axis_angle, quaternion_to_matrix
+    from handtrack_cli.synth import rotate_poses_about
+
+    s = Session(EXAMPLE)
+    gt = read_ground_truth(s.ground_truth_path)
+    truth = gt.poses[1].astype(np.float64)
+    axis = quaternion_to_matrix(truth[:4])[:, 1]
+    return s, gt, truth, rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
+
+
 @needs_model
 def test_a_flipped_initial_guess_is_corrected_with_landmarks():
     """Started from the true pose turned palm-away (a wrong basin the depth terms alone keep), the tracker
@@ -137,16 +151,9 @@ def test_a_flipped_initial_guess_is_corrected_with_landmarks():
     (status 0); with that off it detects the loss and re-initialises from the landmarks (status 2, < 15 mm);
     without landmarks it stays far off."""
     from handtrack_cli.config import Config
-    from handtrack_cli.io import Session, read_ground_truth
-    from handtrack_cli.rotations import quat_from_axis_angle, quaternion_to_matrix
-    from handtrack_cli.synth import rotate_poses_about
     from handtrack_cli.track import Tracker
 
-    s = Session(EXAMPLE)
-    gt = read_ground_truth(s.ground_truth_path)
-    truth = gt.poses[1].astype(np.float64)
-    axis = quaternion_to_matrix(truth[:4])[:, 1]
-    flipped = rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
+    s, gt, truth, flipped = _flipped_start()
     errors = {}
     for name, over in (("fit", {}), ("reinit", {"landmarks.track_fit": False}), ("off", {"landmarks.enabled": False})):
         cfg = Config().override({"tracking.workers": 1, "hand.estimate_scale": False, **over})
@@ -165,16 +172,9 @@ def test_a_fit_stuck_in_a_wrong_basin_is_searched_again_from_the_blob():
     fit nor a loss test can help, the frame's high F has it also searched from the blob's orientations, and
     that search's pose is kept (status 2, < 20 mm); with landmarks.probe_above = 0 the track stays far off."""
     from handtrack_cli.config import Config
-    from handtrack_cli.io import Session, read_ground_truth
-    from handtrack_cli.rotations import quat_from_axis_angle, quaternion_to_matrix
-    from handtrack_cli.synth import rotate_poses_about
     from handtrack_cli.track import Tracker
 
-    s = Session(EXAMPLE)
-    gt = read_ground_truth(s.ground_truth_path)
-    truth = gt.poses[1].astype(np.float64)
-    axis = quaternion_to_matrix(truth[:4])[:, 1]
-    flipped = rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
+    s, gt, truth, flipped = _flipped_start()
     out = {}
     for name, above in (("probe", 0.25), ("off", 0.0)):
         cfg = Config().override({"tracking.workers": 1, "hand.estimate_scale": False, "landmarks.min_presence": 1.0,
@@ -195,16 +195,9 @@ def test_confident_wrong_landmarks_do_not_carry_a_good_fit_away():
     import dataclasses
 
     from handtrack_cli.config import Config
-    from handtrack_cli.io import Session, read_ground_truth
-    from handtrack_cli.rotations import quat_from_axis_angle, quaternion_to_matrix
-    from handtrack_cli.synth import rotate_poses_about
     from handtrack_cli.track import Tracker
 
-    s = Session(EXAMPLE)
-    gt = read_ground_truth(s.ground_truth_path)
-    truth = gt.poses[1].astype(np.float64)
-    axis = quaternion_to_matrix(truth[:4])[:, 1]
-    flipped = rotate_poses_about(truth, gt.keypoints[1].mean(axis=0), quat_from_axis_angle(axis, np.pi))
+    s, gt, truth, flipped = _flipped_start()
     cfg = Config().override({"tracking.workers": 1, "hand.estimate_scale": False})
     with Tracker(cfg, s.size, s.intrinsics) as tracker:
         wrong_kp = tracker.model.forward(flipped).keypoints[0]
