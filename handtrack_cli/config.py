@@ -309,14 +309,12 @@ class LandmarksConfig:
                                 "confident landmarks exceeds this fraction of the hand's size", default=0.15)
     loss_score_jump: float = _doc("lost when F exceeds this times the median F of the last 10 tracked frames "
                                   "(and by 0.12 at least); 0 = off", default=2.5)
-    probe_above: float = _doc("a tracked frame whose F (without E_lm) is above this, and whose hand the network "
-                              "did not find in colour, is also searched from the blob's orientations (the start "
-                              "without landmarks); that search's pose is kept when the frame's objective prefers "
-                              "it (status 2): a fit stuck in a wrong basin, which no loss test sees (a depth-only "
-                              "side view: F 0.34 where the right pose scores 0.17; robust suite without colour "
-                              "over five seeds 11.65 -> 10.92 mm, with colour unchanged); 0 = off", default=0.25)
-    probe_every: int = _doc("... on frames whose index is a multiple of this only (each such search costs about "
-                            "as much as a start: depth-only sequences with a high F ran at 0.55-0.8x)", default=5)
+    probe_above: float = _doc("a tracked frame with F (without E_lm) above this, and no hand found by the network "
+                              "in colour, is also searched from the blob's orientations, kept when the frame's "
+                              "objective prefers it (status 2): a fit in a wrong basin no loss test sees; 0 = off",
+                              default=0.25)
+    probe_every: int = _doc("... only on frames whose index is a multiple of this (each costs about a start: "
+                            "depth-only sequences with a high F ran at 0.55-0.8x)", default=5)
     track_fit: bool = _doc("on every tracked frame with lifted landmarks, the pose fitted to them (inverse "
                            "kinematics from the previous pose) replaces the swarm's last particle, when the "
                            "depth prefers it to the previous pose", default=True)
