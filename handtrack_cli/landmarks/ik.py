@@ -72,11 +72,12 @@ def _scaled(kp: np.ndarray, poses: np.ndarray, scales: np.ndarray) -> np.ndarray
     return wrist + scales[:, None, None] * (kp - wrist)
 
 
-def _jacobian(model, kin, poses: np.ndarray, scales: np.ndarray, sw: np.ndarray, mu: float, fit_scale: bool
-              ) -> np.ndarray:
+def _jacobian(model, kin, poses: np.ndarray, scales: np.ndarray, sw: np.ndarray, prior: np.ndarray,
+              fit_scale: bool) -> np.ndarray:
     """(B, n, 63 + 16): derivatives of the weighted residuals (keypoints, then the angle prior) with respect
     to the n = 22 (23 with ``fit_scale``) parameters of :func:`_apply`, at ``kin`` = the forward kinematics of
-    ``poses`` (B, 23) with ``scales`` (B,) and square-root weights ``sw`` (B, 21, 1)."""
+    ``poses`` (B, 23) with ``scales`` (B,) and square-root weights ``sw`` (B, 21, 1); ``prior`` (B, n, 16) the
+    angle prior's rows, the same at every step."""
     b = len(poses)
     n = 23 if fit_scale else 22
     jac = np.empty((b, 21, 3, n))
@@ -86,8 +87,6 @@ def _jacobian(model, kin, poses: np.ndarray, scales: np.ndarray, sw: np.ndarray,
     jac[..., 6:22] *= scales[:, None, None, None]
     if fit_scale:
         jac[..., 22] = kin.keypoints - poses[:, None, 4:7]
-    prior = np.zeros((b, n, 16))
-    prior[:, np.arange(6, 22), np.arange(16)] = mu
     return np.concatenate([(sw[..., None] * jac).reshape(b, 63, n).transpose(0, 2, 1), prior], axis=2)
 
 
@@ -124,9 +123,11 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
     r, kin = residuals(poses, scales)
     cost = (r * r).sum(axis=1)
     eye = np.eye(n)
+    prior = np.zeros((b, n, 16))  # d (mu (theta - theta_0)) / d theta: the prior's part of the Jacobian
+    prior[:, np.arange(6, 22), np.arange(16)] = mu
     lower, upper = model.lower[ANGLES], model.upper[ANGLES]
     for _ in range(iterations):
-        jac = _jacobian(model, kin, poses, scales, sw, mu, fit_scale)  # (B, n, m), exact
+        jac = _jacobian(model, kin, poses, scales, sw, prior, fit_scale)  # (B, n, m), exact
         g = np.einsum("bnm,bm->bn", jac, r)
         # angles at a limit that the gradient pushes further out are held
         ang = poses[:, ANGLES]
