@@ -231,6 +231,10 @@ class TrackingConfig:
     workers: int = _doc("render processes per frame: 1 = this process alone (llvmpipe rasterises with threads of "
                         "its own; bench track on 2 cores, alternated in one run: 12.3 frames/s with 1, 11.2 with 2), "
                         "2 = a generation's hypotheses split with a second process", default=1)
+    blas_threads: int = _doc("threads of the BLAS libraries while a tracker runs, in its process and render workers, "
+                             "whatever the import order or environment (threads.py); 0 = as the environment and "
+                             "import left them. Idle BLAS threads spin on the cores the renderer needs",
+                             default=1)
     prefetch: bool = _doc("read (decode) the next frame's files in a second thread while this frame is tracked; "
                           "the same rows as false", default=True)
     predict_motion: bool = _doc("also seed half the swarm around a constant-velocity prediction from the last "
@@ -470,6 +474,7 @@ def _validate(cfg: Config) -> Config:
         (cfg.init.particles >= 2 and cfg.init.generations >= 1, "init.particles", "must be >= 2 (generations >= 1)"),
         (cfg.init.spread >= 0, "init.spread", "must be >= 0"),
         (cfg.tracking.workers >= 1, "tracking.workers", "must be >= 1"),
+        (cfg.tracking.blas_threads >= 0, "tracking.blas_threads", "must be >= 0"),
         (cfg.tracking.backward_frames >= 0, "tracking.backward_frames", "must be >= 0"),
         (cfg.tracking.backward_generations >= 0, "tracking.backward_generations", "must be >= 0"),
         *((-0.05 <= getattr(cfg.tracking, key) <= 0.05, f"tracking.{key}", "must be within -0.05..0.05 m")

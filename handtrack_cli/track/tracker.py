@@ -52,6 +52,7 @@ from ..observe.skin_model import SkinModel
 from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
+from ..threads import BlasThreads
 from ..timing import StageTimer
 from .objective import Objective, TiledObservation, penalty
 from .policies import (
@@ -120,8 +121,10 @@ class Sighting:
     colour: bool
 
 
-def _worker_main(conn, renderer: DepthRenderer, objective: Objective) -> None:
-    """A render worker: scores its share of every generation (spawned process)."""
+def _worker_main(conn, renderer: DepthRenderer, objective: Objective, blas_threads: int = 0) -> None:
+    """A render worker: scores its share of every generation (spawned process; its BLAS held at
+    ``blas_threads``, :class:`~handtrack_cli.threads.BlasThreads`)."""
+    BlasThreads(blas_threads)  # for the process's life
     obs = None
     try:
         while True:
@@ -143,10 +146,12 @@ class Evaluator:
 
     With ``workers`` > 1 the hypotheses of a generation are split between this
     process and ``workers - 1`` spawned render processes (one GL context
-    each), so both cores render. Accumulates per-stage seconds in ``clock``.
+    each), so both cores render; ``blas_threads``: their BLAS threads (0: as the library starts).
+    Accumulates per-stage seconds in ``clock``.
     """
 
-    def __init__(self, model: HandModel, renderer: DepthRenderer, objective: Objective, workers: int = 1):
+    def __init__(self, model: HandModel, renderer: DepthRenderer, objective: Objective, workers: int = 1,
+                 blas_threads: int = 0):
         self.model, self.renderer, self.objective = model, renderer, objective
         self.clock = StageTimer(("kinematics", "render", "objective"))
         self.obs: TiledObservation | None = None
@@ -155,7 +160,7 @@ class Evaluator:
         ctx = mp.get_context("spawn")
         for _ in range(max(0, workers - 1)):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker_main, args=(child, renderer, objective), daemon=True)
+            proc = ctx.Process(target=_worker_main, args=(child, renderer, objective, blas_threads), daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
@@ -212,7 +217,8 @@ class Tracker:
     ``cfg``: the whole :class:`~handtrack_cli.config.Config`; ``size``
     (width, height) and ``intrinsics`` of the session's camera. Call
     :meth:`track` per frame in order (or :meth:`resume_from` first), then
-    :meth:`close`.
+    :meth:`close`. Until then the process's BLAS runs ``tracking.blas_threads``
+    threads (:class:`~handtrack_cli.threads.BlasThreads`).
     """
 
     def __init__(self, cfg: Config, size: tuple[int, int], intrinsics: Intrinsics,
@@ -237,7 +243,8 @@ class Tracker:
         max_tiles = -(-max(cfg.pso.particles, cfg.init.particles) // max(1, cfg.tracking.workers))
         renderer = DepthRenderer.from_config(self.model, cfg.render, size[0], size[1], intrinsics,
                                              max_tiles=max_tiles)
-        self.evaluator = Evaluator(self.model, renderer, self.objective, workers=cfg.tracking.workers)
+        self.evaluator = Evaluator(self.model, renderer, self.objective, workers=cfg.tracking.workers,
+                                   blas_threads=cfg.tracking.blas_threads)
         self._tiled_for: tuple[Observation, Roi] | None = None  # what the evaluator's tiles were made from
         self.last_observation: Observation | None = None  # what the last frame's swarm fitted (None: no hand)
         self.last_sighting: Sighting | None = None  # what was seen of the last frame before its search
@@ -247,6 +254,8 @@ class Tracker:
         self.before: np.ndarray | None = None  # (23,) the one before it, when tracked too
         self._template = named_pose("open-palm", (0.0, 0.0, 0.0))  # fig. 3.10, wrist at the origin
         self._template_centre = self.hand_centre(self.model.forward(self._template).keypoints[0])
+        # numpy's idle BLAS threads would spin on the cores the renderer and the network need (threads.py)
+        self._blas = BlasThreads(cfg.tracking.blas_threads)
 
     # -- the hand model learned from the data (handedness, scale) --
     def set_hand(self, hand_scale: float | None = None, handedness: str | None = None) -> None:
@@ -730,6 +739,7 @@ class Tracker:
 
     def close(self) -> None:
         self.evaluator.close()
+        self._blas.restore()
 
     def __enter__(self) -> "Tracker":
         return self
