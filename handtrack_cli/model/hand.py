@@ -97,6 +97,27 @@ _TIP_KEYPOINTS = np.array([4, 8, 12, 16, 20])
 _JOINT_KEYPOINTS = np.array([i for i, n in enumerate(KEYPOINT_NAMES) if not n.endswith("_tip")])
 _FINGER_KEYPOINTS = 1 + 4 * np.arange(5)[:, None] + np.arange(4)  # (5, 4): CMC/MCP .. tip of each finger
 
+
+def _angle_entries() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Where the four joint kinds' turns go in the angle block of the keypoint Jacobian: per kind (AA and
+    FE of the CMC/MCPs, the thumb MCP's and the PIPs' FE, the thumb IP's and the DIPs' FE), finger and
+    finger keypoint, the keypoint (4, 5, 4), the angle column (4, 5, 4) (a DIP's is its PIP's: the two
+    turns add), and whether the keypoint lies before the joint and stays (4, 5, 4) bool; and which
+    (kind, finger) pairs have a column of their own (4, 5) bool (all but the DIPs)."""
+    columns = np.stack([_L1_AA, _L1_FE, _L2_FE, _L3_FE]) - 7  # (4, 5)
+    keypoint = np.broadcast_to(_FINGER_KEYPOINTS, (4, 5, 4))
+    column = np.broadcast_to(columns[:, :, None], (4, 5, 4))
+    level = np.array([0, 0, 1, 2])
+    before = np.arange(4)[None, None, :] < level[:, None, None]
+    own = np.ones((4, 5), bool)
+    own[3, 1:] = False
+    return keypoint, column, np.broadcast_to(before, (4, 5, 4)).copy(), own
+
+
+_TURN_KEYPOINT, _TURN_COLUMN, _TURN_BEFORE, _TURN_OWN = _angle_entries()
+_TURN_OWN_KEYPOINT, _TURN_OWN_COLUMN = _TURN_KEYPOINT[_TURN_OWN], _TURN_COLUMN[_TURN_OWN]  # (16, 4) each
+_LEVEL_JOINTS = np.array(_LEVELS)  # (3, 5): the joints of each tree level, one per finger
+
 # --- the 37 primitives and the 38-node tree (fig. 3.9) -------------------------------------------
 _FINGER_PARTS = (("mcp", SPHERE), ("proximal", CYLINDER), ("pip", SPHERE), ("middle", CYLINDER),
                  ("dip", SPHERE), ("distal", CYLINDER), ("tip", SPHERE))
@@ -138,7 +159,11 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     than the product at these sizes)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
 
 
 def _translation(x: float, y: float, z: float) -> np.ndarray:
@@ -223,6 +248,8 @@ class HandModel:
         self.handedness = handedness
         self.dip_per_pip = float(dip_per_pip)
         self._l3_gain = np.array([1.0] + [self.dip_per_pip] * 4)
+        self._turn_gain = np.ones((4, 5))  # per joint kind and finger: a DIP turns by dip_per_pip of its PIP
+        self._turn_gain[3] = self._l3_gain
         self.primitive_kind = _PRIMITIVE_KIND.copy()
         self.lower = POSE_LOWER.copy()
         self.upper = POSE_UPPER.copy()
@@ -371,19 +398,21 @@ class HandModel:
         jac[..., [0, 1, 2], [3, 4, 5]] = 1.0
         sign = -1.0 if self.handedness == "left" else 1.0
         finger_kp = kp[:, _FINGER_KEYPOINTS]  # (P, 5, 4, 3)
-        g1, g2, g3 = (joints[:, list(level)] for level in _LEVELS)  # (P, 5, 4, 4) each
-        # the AA axis is the z axis of the frame before R_Z(AA) R_X(FE): g0 L1's
-        aa_axis = np.einsum("pij,fj->pfi", joints[:, 0, :3, :3], self._rest_levels[0][:, :3, 2])
-        angles = jac[..., 6:]  # (P, 21, 3, 16), a view
-        for level, g, axis, column, gain in (
-                (0, g1, aa_axis, _L1_AA, 1.0), (0, g1, g1[..., :3, 0], _L1_FE, 1.0),
-                (1, g2, g2[..., :3, 0], _L2_FE, 1.0),
-                (2, g3, g3[..., :3, 0], _L3_FE, self._l3_gain)):  # four joint kinds, not particles
-            turn = _cross(axis[:, :, None], finger_kp - g[:, :, None, :3, 3])  # (P, 5, 4, 3)
-            turn[:, :, :level] = 0.0  # the keypoints before the joint stay
-            # (finger, keypoint) pairs and each finger's angle column: indexed (5, 4, P, 3)
-            angles[:, _FINGER_KEYPOINTS, :, column[:, None] - 7] += (
-                turn.transpose(1, 2, 0, 3) * (sign * np.broadcast_to(gain, (5,)))[:, None, None, None])
+        g = joints[:, _LEVEL_JOINTS]  # (P, 3, 5, 4, 4): the joints of levels 1-3
+        # the four joint kinds, in the columns' order: AA about the z axis of the frame before R_Z(AA) R_X(FE)
+        # (g0 L1's), then FE about the x axis of each level's own frame
+        axes = np.empty((p, 4, 5, 3))
+        axes[:, 0] = np.einsum("pij,fj->pfi", joints[:, 0, :3, :3], self._rest_levels[0][:, :3, 2])
+        axes[:, 1:] = g[..., :3, 0]
+        centres = g[..., :3, 3][:, [0, 0, 1, 2]]  # (P, 4, 5, 3)
+        turn = _cross(axes[:, :, :, None], finger_kp[:, None] - centres[:, :, :, None])  # (P, 4, 5, 4, 3)
+        turn *= self._turn_gain[:, :, None, None] if sign > 0 else -self._turn_gain[:, :, None, None]
+        turn[:, _TURN_BEFORE] = 0.0  # the keypoints before the joint stay
+        turn[:, 2, 1:] += turn[:, 3, 1:]  # a PIP's angle turns its DIP too
+        turn += 0.0  # no negative zeros, as in a block summed from +0
+        block = np.zeros((p, 21, 16, 3))
+        block[:, _TURN_OWN_KEYPOINT, _TURN_OWN_COLUMN] = turn[:, _TURN_OWN]
+        jac[..., 6:] = block.transpose(0, 1, 3, 2)
         return jac
 
     # -- meshes and descriptions --
