@@ -59,6 +59,8 @@ FINGER_MCP = np.array([12, 15, 18, 21])  # MCP flexion
 FINGER_PIP = np.array([13, 16, 19, 22])  # PIP flexion (DIP follows, eq. 3.15)
 THUMB_FE = np.array([THUMB_CMC_FE, THUMB_MCP_FE, THUMB_IP_FE])
 FE_INDICES = np.concatenate([THUMB_FE, FINGER_MCP, FINGER_PIP])  # every flexion angle
+#: the joint angles of each finger, thumb to little: what moves that finger and nothing else
+FINGER_ANGLES = ((7, 8, 9, 10), (11, 12, 13), (14, 15, 16), (17, 18, 19), (20, 21, 22))
 
 # --- slots of the keypoint list -------------------------------------------------------------------
 WRIST = 0

@@ -189,6 +189,38 @@ def test_a_fit_stuck_in_a_wrong_basin_is_searched_again_from_the_blob():
 
 
 @needs_model
+def test_a_finger_left_wrong_by_the_search_is_taken_from_the_landmarks_fit_finger_by_finger():
+    """A best pose with the index finger curled and a landmarks' fit with the middle finger curled instead (each
+    wrong where the other is right): trying the fit's fingers one at a time gives the true index and keeps the
+    true middle finger, so the pose lands on the truth, which neither whole pose is near."""
+    from handtrack_cli.config import Config
+    from handtrack_cli.pose import FINGER_ANGLES, KEYPOINT_NAMES
+    from handtrack_cli.track import Tracker
+    from handtrack_cli.track.pso import Swarm
+
+    s, gt, truth, _ = _flipped_start()
+    cfg = Config().override({"tracking.workers": 1, "hand.estimate_scale": False})
+    with Tracker(cfg, s.size, s.intrinsics) as tracker:
+        tracker.resume_from(truth.astype(np.float32))
+        tracker.track(s.read(1))  # what the tracker saw of frame 1: its S_O and landmarks
+        obs, flm = tracker.last_observation, tracker.last_sighting.landmarks
+        curled = {}
+        for finger in (1, 2):  # index, middle: MCP and PIP flexed to their limits
+            pose = truth.copy()
+            flexion = list(FINGER_ANGLES[finger][1:])
+            pose[flexion] = tracker.model.upper[flexion]
+            curled[finger] = pose
+        swarm = Swarm.start(curled[1][None], np.zeros(1))
+        best = tracker._swap_fingers(swarm, curled[2], obs, flm).best
+        error = {name: np.linalg.norm(tracker.model.forward(p).keypoints[0] - gt.keypoints[1], axis=1)
+                 for name, p in (("index curled", curled[1]), ("middle curled", curled[2]), ("swapped", best))}
+    tip = {f: KEYPOINT_NAMES.index(f"{f}_tip") for f in ("index", "middle")}
+    assert error["index curled"][tip["index"]] > 0.04 and error["middle curled"][tip["middle"]] > 0.04
+    assert error["swapped"][tip["index"]] < 0.01 and error["swapped"][tip["middle"]] < 0.01, error
+    np.testing.assert_array_equal(best[list(FINGER_ANGLES[2])], truth[list(FINGER_ANGLES[2])])
+
+
+@needs_model
 def test_confident_wrong_landmarks_do_not_carry_a_good_fit_away():
     """The network's landmarks replaced by those of the hand turned palm-away (presence kept): the landmarks'
     fit does not join the swarm, since the depth prefers the last pose, and the frame stays within 15 mm."""

@@ -49,7 +49,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
+from ..pose import FINGER_ANGLES, MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..threads import BlasThreads
@@ -501,6 +501,7 @@ class Tracker:
         rng = np.random.default_rng([self.cfg.pso.seed, sight.frame_index] + ([1] if backward else []))
         t_opt = time.perf_counter()
         status = STATUS_TRACKED
+        fit = None  # the landmarks' own pose of this frame, when they were fitted
         if self.previous is None:
             swarm = self._initialise(obs, rng, flm)
             status = STATUS_REINITIALISED
@@ -518,6 +519,8 @@ class Tracker:
                 initial[-2] = forward_pose
             generations = (self.cfg.tracking.backward_generations or None) if backward else None
             swarm = self._optimise(initial, obs, rng, generations, flm=flm)
+            if fit is not None and self.cfg.landmarks.finger_swap:
+                swarm = self._swap_fingers(swarm, fit, obs, flm)
             if self._lost(swarm, obs, flm):
                 retry = self._initialise(obs, rng, flm)
                 # the depth decides (F, without the landmark term): landmarks that are wrong but confident
@@ -588,7 +591,12 @@ class Tracker:
     def _optimise(self, initial: np.ndarray, obs: Observation,
                   rng: np.random.Generator, generations: int | None = None,
                   flm: FrameLandmarks | None = None) -> Swarm:
-        roi = self._roi(obs, self.model.forward(initial[0]).keypoints[0])
+        return self.pso.run(initial, self._scorer(initial[0], obs, flm), rng, generations)
+
+    def _scorer(self, anchor: np.ndarray, obs: Observation, flm: FrameLandmarks | None = None):
+        """The frame's objective, F (+ lambda_4 E_lm with landmarks ``flm``), as a function of poses (P, 23) ->
+        (scores (P,), energies (P, 3)), on the tiles of the box around ``anchor`` (23,)'s keypoints."""
+        roi = self._roi(obs, self.model.forward(anchor).keypoints[0])
         if self._tiled_for is None or self._tiled_for[0] is not obs or self._tiled_for[1] != roi:
             # a search on the same observation and box as the last one (the frame's search after the check
             # of the landmarks' fit) reuses its tiles, and the workers keep theirs
@@ -606,7 +614,36 @@ class Tracker:
                                               flm.hand_size_px, oc.landmark_cap, oc.landmark_tolerance)
             return f, energies
 
-        return self.pso.run(initial, score, rng, generations)
+        return score
+
+    def _swap_fingers(self, swarm: Swarm, fit: np.ndarray, obs: Observation, flm: FrameLandmarks) -> Swarm:
+        """The swarm with its best pose's fingers taken from ``fit`` (23,), the landmarks' fit of the frame,
+        where the depth prefers them (F, without the landmark term, as for the fit particle: confident but
+        wrong landmarks must not pull a finger off the depth): each finger tried alone in one pass beside the
+        best pose as it is (so all are scored on the same tiles), then, when several were preferred, all of
+        those at once against the best single one. The search moves whole poses, so a fit with the right
+        index finger and a wrong middle one never wins against a track with the opposite; finger by finger
+        it can. The swarm's particles are left as they are."""
+        best = swarm.best
+        trials = np.repeat(best[None], 1 + len(FINGER_ANGLES), axis=0)
+        for i, angles in enumerate(FINGER_ANGLES, start=1):
+            trials[i, list(angles)] = fit[list(angles)]
+        scores, energies = self._scorer(best, obs, flm)(trials)
+        depth = self.objective.score(energies)
+        preferred = np.flatnonzero(depth[1:] < depth[0]) + 1
+        if len(preferred) == 0:
+            return swarm
+        pick = preferred[np.argmin(depth[preferred])]
+        pose, score, detail = trials[pick], scores[pick], energies[pick]
+        if len(preferred) > 1:
+            together = best.copy()
+            for i in preferred:
+                together[list(FINGER_ANGLES[i - 1])] = fit[list(FINGER_ANGLES[i - 1])]
+            scores, energies = self._scorer(pose, obs, flm)(np.vstack([pose, together]))
+            depth = self.objective.score(energies)
+            if depth[1] < depth[0]:
+                pose, score, detail = together, scores[1], energies[1]
+        return dataclasses.replace(swarm, best=pose.copy(), best_score=float(score), best_detail=np.array(detail))
 
     def _refine_scale(self, swarm: Swarm, obs: Observation, rng: np.random.Generator,
                       flm: FrameLandmarks | None, frame_index: int) -> Swarm:
