@@ -324,7 +324,7 @@ class LandmarksConfig:
                            "depth prefers it to the previous pose", default=True)
     finger_swap: bool = _doc("after a tracked frame's search, each finger of that fit is tried in the best pose, one "
                              "at a time, and kept where the depth (F) prefers it (robust suite, five seeds: 8.89 -> "
-                             "8.79 mm with colour, 10.92 -> 10.43 without)", default=True)
+                             "8.79 mm with colour, 10.91 -> 10.43 without)", default=True)
     track_fit_iterations: int = _doc("Levenberg-Marquardt steps of that fit and of its robust refit (it starts "
                                      "near its answer; robust suite over PSO seeds 0-2: 9.37 mm at 5, 9.57 at 10)", default=5)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
