@@ -512,8 +512,8 @@ class Tracker:
                 # the depth prefers it to the last pose (F without E_lm): confident but wrong landmarks (a
                 # ball read as the thumb) must not carry the swarm off the hand
                 fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
-                both = self._optimise(np.vstack([initial[:1], fit[None]]), obs, rng, generations=0)
-                if both.scores[1] < both.scores[0]:
+                scores, _ = self._scorer(initial[0], obs)(np.vstack([initial[:1], fit[None]]))
+                if scores[1] < scores[0]:
                     initial[-1] = fit
             if backward and len(initial) > 3:
                 initial[-2] = forward_pose
@@ -531,10 +531,10 @@ class Tracker:
                 probe = self._initialise_from_orientations(obs, rng)
                 # judged by the frame's whole objective (F + lambda_4 E_lm with landmarks): a face in S_O can
                 # give a pose on it a lower F, but not one near the landmarks
-                both = self._optimise(np.vstack([swarm.best, probe.best]), obs, rng, generations=0, flm=flm)
-                if both.scores[1] < both.scores[0]:
+                scores, _ = self._scorer(swarm.best, obs, flm)(np.vstack([swarm.best, probe.best]))
+                if scores[1] < scores[0]:
                     log.debug("frame %d: the blob's orientations scored %.3f against the track's %.3f",
-                              sight.frame_index, both.scores[1], both.scores[0])
+                              sight.frame_index, scores[1], scores[0])
                     swarm, status = probe, STATUS_REINITIALISED
         if self._refine_scale_pending and not backward:
             swarm = self._refine_scale(swarm, obs, rng, flm, sight.frame_index)
