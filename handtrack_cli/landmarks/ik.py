@@ -126,6 +126,7 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
     prior = np.zeros((b, n, 16))  # d (mu (theta - theta_0)) / d theta: the prior's part of the Jacobian
     prior[:, np.arange(6, 22), np.arange(16)] = mu
     lower, upper = model.lower[ANGLES], model.upper[ANGLES]
+    enough = tolerance_m ** 2 * max(1.0, w.sum(axis=1).max())  # an improvement below this stops the fit
     for _ in range(iterations):
         jac = _jacobian(model, kin, poses, scales, sw, prior, fit_scale)  # (B, n, m), exact
         g = np.einsum("bnm,bm->bn", jac, r)
@@ -154,7 +155,7 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
                          kin.primitive_shapes)
         cost = np.where(better, cost_c, cost)
         lam = np.where(better, lam / 3.0, lam * 4.0)
-        if np.all(improvement < tolerance_m ** 2 * max(1.0, w.sum(axis=1).max())) and np.all(better | (lam > 1e6)):
+        if np.all(improvement < enough) and np.all(better | (lam > 1e6)):
             break
     kp = _scaled(kin.keypoints, poses, scales)
     err = np.where(missing, np.nan, np.linalg.norm(kp - x, axis=2))

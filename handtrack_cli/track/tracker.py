@@ -628,7 +628,8 @@ class Tracker:
         trials = np.repeat(best[None], 1 + len(FINGER_ANGLES), axis=0)
         for i, angles in enumerate(FINGER_ANGLES, start=1):
             trials[i, list(angles)] = fit[list(angles)]
-        scores, energies = self._scorer(best, obs, flm)(trials)
+        score_poses = self._scorer(best, obs, flm)  # both passes on the same tiles
+        scores, energies = score_poses(trials)
         depth = self.objective.score(energies)
         preferred = np.flatnonzero(depth[1:] < depth[0]) + 1
         if len(preferred) == 0:
@@ -639,7 +640,7 @@ class Tracker:
             together = best.copy()
             for i in preferred:
                 together[list(FINGER_ANGLES[i - 1])] = fit[list(FINGER_ANGLES[i - 1])]
-            scores, energies = self._scorer(pose, obs, flm)(np.vstack([pose, together]))
+            scores, energies = score_poses(np.vstack([pose, together]))
             depth = self.objective.score(energies)
             if depth[1] < depth[0]:
                 pose, score, detail = together, scores[1], energies[1]
