@@ -28,7 +28,9 @@ def test_blas_threads_holds_every_blas_at_the_count_and_restores_it():
 def test_blas_threads_zero_leaves_the_libraries_as_they_are():
     with threadpool_limits(limits=2, user_api="blas"):
         before = _blas_threads()
-        BlasThreads(0).restore()
+        held = BlasThreads(0)
+        assert _blas_threads() == before
+        held.restore()
         assert _blas_threads() == before
 
 
