@@ -201,7 +201,11 @@ class Kinematics:
 
     @cached_property
     def primitive_transforms(self) -> np.ndarray:
-        return self.joint_transforms[:, _PRIMITIVE_JOINT] @ self.primitive_shapes
+        # primitive-major: one (4 P, 4) @ (4, 4) product per primitive (37) instead of one (4, 4) product per
+        # primitive and pose (37 P), whose per-product overhead is the cost; the same numbers
+        p = len(self.joint_transforms)
+        frames = self.joint_transforms.transpose(1, 0, 2, 3)[_PRIMITIVE_JOINT].reshape(-1, 4 * p, 4)
+        return np.ascontiguousarray((frames @ self.primitive_shapes).reshape(-1, p, 4, 4).transpose(1, 0, 2, 3))
 
 
 class HandModel:
