@@ -91,6 +91,10 @@ class CandidateConfig:
                                     "or a fist; a face is wider); 0 = no limit", default=0.06)
     neck_radius_m: float = _doc("a blob too large for a hand is split where it narrows below this inscribed radius "
                                 "(a hand touching a face: at the thumb), metres; 0 = never split", default=0.015)
+    merge_width_ratio: float = _doc("after such a split, the part chosen as the hand joins the parts of the split it "
+                                    "touches no wider than this times it (inscribed disc) if the union is hand-sized; "
+                                    "0 = never. Robust suite, 5 seeds, at 1.5: 8.21 -> 8.16 mm with colour, 10.17 -> "
+                                    "9.91 without, but a fist 14.5 -> 15.4", default=0.0)
     track_gate_m: float = _doc("when tracking, the hand-sized candidate nearest the previous hand centre is chosen "
                                "if within this distance, metres (else the nearest to the camera)", default=0.15)
     range_margin_m: float = _doc("the working range is the candidate's depth span widened by this, metres",
@@ -324,7 +328,10 @@ class LandmarksConfig:
                            "depth prefers it to the previous pose", default=True)
     finger_swap: bool = _doc("after a tracked frame's search, each finger of that fit is tried in the best pose, one "
                              "at a time, and kept where the depth (F) prefers it (robust suite, five seeds: 8.89 -> "
-                             "8.79 mm with colour, 10.91 -> 10.43 without)", default=True)
+                             "8.77 mm with colour, 10.91 -> 10.40 without)", default=True)
+    finger_fit: bool = _doc("the fingers that swap tries are fitted to the lifted landmarks on the best pose's own "
+                            "palm (its orientation and wrist held) rather than taken from that fit (robust suite, "
+                            "5 seeds: 8.77 -> 8.21 mm with colour, 10.40 -> 10.17 without)", default=True)
     track_fit_iterations: int = _doc("Levenberg-Marquardt steps of that fit and of its robust refit (it starts "
                                      "near its answer; robust suite over PSO seeds 0-2: 9.37 mm at 5, 9.57 at 10)", default=5)
     blob_orientations: bool = _doc("without landmarks, start from 2 axis directions x blob_rolls rolls at the blob, "
@@ -446,6 +453,7 @@ def _validate(cfg: Config) -> Config:
         (0 < cfg.candidate.min_hand_length_m < cfg.candidate.max_hand_length_m, "candidate.min_hand_length_m",
          "must satisfy 0 < min_hand_length_m < max_hand_length_m"),
         (0 < cfg.candidate.wrist_ratio <= 1, "candidate.wrist_ratio", "must be in (0, 1]"),
+        (cfg.candidate.merge_width_ratio >= 0, "candidate.merge_width_ratio", "must be >= 0"),
         (cfg.candidate.track_gate_m >= 0 and cfg.candidate.range_margin_m >= 0
          and cfg.candidate.regrow_margin_m >= 0 and cfg.candidate.regrow_radius_m >= 0, "candidate.track_gate_m",
          "distances must be >= 0"),

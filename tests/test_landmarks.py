@@ -214,6 +214,23 @@ def test_ik_recovers_a_pose_from_its_exact_keypoints():
         assert abs(fit.scales[0] - 0.9) < 0.01 and fit.errors_m[0].max() < 0.002
 
 
+def test_ik_with_the_placement_held_fits_the_joint_angles_alone():
+    """With ``hold_placement`` the start's orientation and wrist stay as they are to the bit and only the
+    joint angles move: from the true placement with straight fingers every keypoint comes within 2 mm."""
+    from handtrack_cli.model import HandModel
+    from handtrack_cli.pose import named_pose, project_to_pose_space
+
+    model = HandModel.load()
+    for name in ("fist", "point", "pinch"):
+        truth_pose = project_to_pose_space(named_pose(name, (0.02, -0.01, 0.5)), model)
+        truth = model.forward(truth_pose).keypoints[0]
+        start = truth_pose.copy()
+        start[7:] = 0.0
+        fit = fit_pose(model, truth, start[None], iterations=30, hold_placement=True)
+        np.testing.assert_array_equal(fit.poses[0, :7], start[:7])
+        assert fit.errors_m[0].max() < 0.002, (name, fit.errors_m[0].max())
+
+
 def test_landmark_energy_is_a_capped_fraction_of_the_hand_size():
     """E_lm is 0 on the landmarks, the normalised distance for small offsets and at most the cap."""
     from handtrack_cli.camera import KINECT_V1

@@ -147,6 +147,28 @@ def test_face_at_the_hands_own_depth_is_split_off_at_the_thumb():
         assert iou(obs.mask, truth) > 0.8, (isolation, iou(obs.mask, truth))
 
 
+def test_a_fist_split_at_its_thumbs_crease_against_a_face_is_joined_again_without_the_face():
+    """A fist with a crease across it (where a thumb lies) touching a face 1 cm nearer: the split at the necks
+    cuts the fist in two as well, and S_O holds both halves of the fist but not the face."""
+    depth = np.full((H, W), 2500, np.uint16)
+    z = 0.5
+    upper, lower, face = (np.zeros((H, W), np.uint8) for _ in range(3))
+    cv2.ellipse(upper, (100, 95), (_px(0.045, z), _px(0.035, z)), 0, 0, 360, 1, -1)  # knuckles and fingers
+    cv2.ellipse(lower, (100, 95 + _px(0.075, z)), (_px(0.042, z), _px(0.032, z)), 0, 0, 360, 1, -1)  # palm
+    cv2.rectangle(upper, (94, 95), (106, 95 + _px(0.075, z)), 1, -1)  # the crease: 1.2 cm wide
+    cv2.circle(face, (100 + _px(0.131, z), 95), _px(0.09, z), 1, -1)  # overlapping the knuckles by 4 mm
+    depth[face.astype(bool)] = 490
+    depth[(upper | lower).astype(bool)] = 500
+    lower, face = lower.astype(bool), face.astype(bool) & ~(upper | lower).astype(bool)
+    for ratio, joined in ((0.0, False), (1.5, True)):
+        cfg = Config().override({"segment.isolation": "depth", "candidate.merge_width_ratio": ratio})
+        obs = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment, cfg.candidate, cfg.adapt).observe(
+            Frame(0, None, depth), K, K.backproject(100, 95, z))  # tracking: the previous hand at the knuckles
+        assert obs.hand_found, obs.reason
+        assert obs.mask[face].mean() < 0.1, (ratio, obs.mask[face].mean())
+        assert (obs.mask[lower].mean() > 0.9) == joined, (ratio, obs.mask[lower].mean())
+
+
 def test_the_forearm_is_cut_at_the_wrist_from_depth_alone():
     """Depth only: the forearm reaching the image edge is cut off near the wrist (sleeve or bare)."""
     rgb, depth, truth = hand_scene(face_touches=False)

@@ -92,13 +92,14 @@ def _jacobian(model, kin, poses: np.ndarray, scales: np.ndarray, sw: np.ndarray,
 
 def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarray | None = None,
              iterations: int = 20, fit_scale: bool = False, initial_scale: np.ndarray | float = 1.0,
-             prior_m_per_rad: float = 0.002, tolerance_m: float = 1e-5) -> IKResult:
+             prior_m_per_rad: float = 0.002, tolerance_m: float = 1e-5, hold_placement: bool = False) -> IKResult:
     """Fit B variants: ``targets`` (21, 3) or (B, 21, 3) metres (NaN rows are ignored),
     ``initial`` (B, 23) start poses, ``weights`` (21,) or (B, 21) per keypoint (default 1).
 
     ``fit_scale`` also fits the hand's scale (relative to ``model``), starting at
     ``initial_scale``; ``iterations`` LM steps at most; stops when no variant's RMS improves by
-    ``tolerance_m``.
+    ``tolerance_m``. ``hold_placement`` keeps each start's orientation and wrist position (only the joint
+    angles, and the scale with ``fit_scale``, are fitted).
     """
     init = project_to_pose_space(np.atleast_2d(np.asarray(initial, dtype=np.float64)), model)
     b = len(init)
@@ -133,6 +134,7 @@ def fit_pose(model, targets: np.ndarray, initial: np.ndarray, weights: np.ndarra
         # angles at a limit that the gradient pushes further out are held
         ang = poses[:, ANGLES]
         held = np.zeros((b, n), bool)
+        held[:, :6] = hold_placement
         held[:, 6:22] = ((ang <= lower + 1e-9) & (g[:, 6:22] > 0)) | ((ang >= upper - 1e-9) & (g[:, 6:22] < 0))
         jac = np.where(held[..., None], 0.0, jac)
         g = np.where(held, 0.0, g)

@@ -186,6 +186,15 @@ class LandmarkStage:
             return self._robust_fit(model, flm, np.asarray(previous, dtype=np.float64)[None], False, 1.0,
                                     self.cfg.track_fit_iterations).poses[0]
 
+    def fingers_on_palm(self, model, flm: FrameLandmarks, pose: np.ndarray) -> np.ndarray:
+        """``pose`` (23,) with its joint angles fitted to the lifted landmarks and its orientation and wrist
+        held, in ``track_fit_iterations`` steps and a robust refit: the landmarks' fingers on the tracked
+        palm. A fist's lifted knuckles can lie centimetres off the hand's surface while its fingertips are
+        right, and the whole-hand fit follows the knuckles."""
+        with self.clock("ik"):
+            return self._robust_fit(model, flm, np.asarray(pose, dtype=np.float64)[None], False, 1.0,
+                                    self.cfg.track_fit_iterations, hold_placement=True).poses[0]
+
     def _initial_poses(self, model, flm: FrameLandmarks, fit_scale: bool):
         starts, scales = [], []
         for curl in _START_CURLS:
@@ -197,13 +206,14 @@ class LandmarkStage:
         return r.poses[order], r.scales[order], r.rms_m[order]
 
     def _robust_fit(self, model, flm: FrameLandmarks, starts: np.ndarray, fit_scale: bool, scales,
-                    iterations: int):
-        """The inverse kinematics from ``starts`` (V, 23), then one robust refit, ``iterations`` steps each."""
+                    iterations: int, hold_placement: bool = False):
+        """The inverse kinematics from ``starts`` (V, 23), then one robust refit, ``iterations`` steps each
+        (``hold_placement``: :func:`~handtrack_cli.landmarks.ik.fit_pose`'s)."""
         r = fit_pose(model, flm.points_m, starts, weights=KEYPOINT_WEIGHTS, fit_scale=fit_scale,
-                     initial_scale=scales, iterations=iterations)
+                     initial_scale=scales, iterations=iterations, hold_placement=hold_placement)
         # robust refit (one IRLS step, Cauchy weights): a landmark the hand model cannot reach (the
         # network's thumb on an unusual hand, a lifted point on the wrong surface) loses its pull
         c = ROBUST_SCALE_M
         weights = KEYPOINT_WEIGHTS / (1.0 + (np.nan_to_num(r.errors_m, nan=0.0) / c) ** 2)
         return fit_pose(model, flm.points_m, r.poses, weights=weights, fit_scale=fit_scale, initial_scale=r.scales,
-                        iterations=iterations)
+                        iterations=iterations, hold_placement=hold_placement)

@@ -23,7 +23,11 @@ hand from depth:
    does not touch the image border wins (else the nearest of the others);
    when tracking, the one nearest the previous hand centre, within
    ``track_gate_m`` (and, when no hand-sized one is there, the too large
-   piece at the previous hand rather than another blob). Parts of the same
+   piece at the previous hand rather than another blob). A part of a split
+   that wins joins the parts of the split it touches that are no wider
+   than ``merge_width_ratio`` times it, while the union stays hand-sized
+   (the rest of a hand the split cut off: a fist touching a face is split
+   at its thumb's crease too; the face is wider). Parts of the same
    hand that depth jumps split off (curled fingers in front of the palm)
    rejoin it (``regrow_*``), and pixels without depth inside its silhouette
    are filled in (``fill_holes_px``).
@@ -370,6 +374,48 @@ def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, in
     return out
 
 
+def _radius_m(ys: np.ndarray, xs: np.ndarray, z: np.ndarray, intrinsics) -> float:
+    """The radius (metres, at the median depth of ``z`` metres) of the largest disc inside pixels ``ys``, ``xs``."""
+    piece = np.zeros((ys.max() - ys.min() + 1, xs.max() - xs.min() + 1), dtype=bool)
+    piece[ys - ys.min(), xs - xs.min()] = True
+    return inscribed_radius_px(piece) * float(np.median(z)) / intrinsics.fx
+
+
+def _join_split_parts(chosen: dict, intrinsics, cfg, shape, offset) -> dict:
+    """The chosen part of a split at the necks joined with the other parts of that split that touch it and
+    are no wider than ``merge_width_ratio`` times it (the radius of the largest disc inside), each in turn,
+    when the union, cut at the wrist again, is still hand-sized: the rest of the hand a neck cut off (a
+    fist touching a face, split at its thumb's crease); a face is wider than any part of a hand."""
+    split = chosen["split"]
+    qy, qx, qz = split["pixels"]
+    widest = cfg.merge_width_ratio * _radius_m(qy, qx, qz, intrinsics)
+    for part in split["parts"]:
+        if part is chosen:
+            continue
+        sy, sx, sz = part["split"]["pixels"]
+        if _radius_m(sy, sx, sz, intrinsics) > widest:
+            continue
+        # touching: a pixel of the part within 2 pixels of the chosen one
+        y0, x0 = min(qy.min(), sy.min()) - 3, min(qx.min(), sx.min()) - 3
+        near = np.zeros((max(qy.max(), sy.max()) - y0 + 4, max(qx.max(), sx.max()) - x0 + 4), np.uint8)
+        near[qy - y0, qx - x0] = 1
+        near = cv2.dilate(near, np.ones((5, 5), np.uint8))
+        if not near[sy - y0, sx - x0].any():
+            continue
+        ys, xs, z = np.concatenate([qy, sy]), np.concatenate([qx, sx]), np.concatenate([qz, sz])
+        joined = _assess(ys, xs, z, chosen["label"], intrinsics, cfg, shape, offset)
+        if not joined["ok"]:
+            continue
+        wy, wx = split["whole"]
+        inside = np.zeros((wy.max() + 1, wx.max() + 1), bool)
+        inside[ys, xs] = True
+        rest = ~inside[wy, wx]
+        joined["others"] = (wy[rest], wx[rest])  # what the split took away from it now (see _regrow)
+        joined["split"] = dict(split, pixels=(ys, xs, z))
+        chosen, qy, qx, qz = joined, ys, xs, z
+    return chosen
+
+
 def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, float],
                    previous_centre_m: np.ndarray | None = None) -> HandCandidate:
     """The hand in ``depth_mm`` (H, W) mm from depth alone (see the module doc).
@@ -445,9 +491,12 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
             if n_parts <= 2:
                 found.append(assessed)
                 continue
+            split_parts = []  # (see _join_split_parts)
             for sel_q, qy, qx, qz in _groups(parts[py - y0, px - x0], n_parts, py, px, pz, intrinsics, cfg):
                 part_q = _assess(qy, qx, qz, int(k), intrinsics, cfg, shape, offset)
                 part_q["others"] = (py[~sel_q], px[~sel_q])  # what it was split from (see _regrow)
+                part_q["split"] = dict(whole=(py, px), pixels=(qy, qx, qz), parts=split_parts)
+                split_parts.append(part_q)
                 found.append(part_q)
     details = [{k: v for k, v in f.items() if k in ("label", "area", "length", "ok", "near", "edge")} for f in found]
     good = [f for f in found if f["ok"]]
@@ -468,6 +517,8 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
             return HandCandidate(none, False, blobs=len(big), details=details,
                                  reason="no hand-sized depth blob (area or length out of bounds)")
         chosen = good[0]  # the nearest of those inside the image (a hand seldom leaves the picture; an arm does)
+    if "split" in chosen and cfg.merge_width_ratio > 0:
+        chosen = _join_split_parts(chosen, intrinsics, cfg, shape, offset)
     mask = none.copy()
     mask[chosen["ys"], chosen["xs"]] = True
     grown = _regrow(mask, chosen, d, valid, intrinsics, cfg)

@@ -617,7 +617,8 @@ class Tracker:
         return score
 
     def _swap_fingers(self, swarm: Swarm, fit: np.ndarray, obs: Observation, flm: FrameLandmarks) -> Swarm:
-        """The swarm with its best pose's fingers taken from ``fit`` (23,), the landmarks' fit of the frame,
+        """The swarm with its best pose's fingers taken from ``fit`` (23,), the landmarks' fit of the frame
+        (with ``landmarks.finger_fit``: from the landmarks fitted on the best pose's own palm instead),
         where the depth prefers them (F, without the landmark term, as for the fit particle: confident but
         wrong landmarks must not pull a finger off the depth): each finger tried alone in one pass beside the
         best pose as it is (so all are scored on the same tiles), then, when several were preferred, all of
@@ -625,6 +626,8 @@ class Tracker:
         index finger and a wrong middle one never wins against a track with the opposite; finger by finger
         it can. The swarm's particles are left as they are."""
         best = swarm.best
+        if self.cfg.landmarks.finger_fit:
+            fit = project_to_pose_space(self.landmarks.fingers_on_palm(self.model, flm, best), self.model)
         trials = np.repeat(best[None], 1 + len(FINGER_ANGLES), axis=0)
         for i, angles in enumerate(FINGER_ANGLES, start=1):
             trials[i, list(angles)] = fit[list(angles)]
