@@ -23,11 +23,12 @@ hand from depth:
    does not touch the image border wins (else the nearest of the others);
    when tracking, the one nearest the previous hand centre, within
    ``track_gate_m`` (and, when no hand-sized one is there, the too large
-   piece at the previous hand rather than another blob). A part of a split
-   that wins joins the parts of the split it touches that are no wider
-   than ``merge_width_ratio`` times it, while the union stays hand-sized
-   (the rest of a hand the split cut off: a fist touching a face is split
-   at its thumb's crease too; the face is wider). Parts of the same
+   piece at the previous hand rather than another blob). With
+   ``merge_width_ratio`` (off by default), a part of a split that wins
+   joins the parts of the split it touches that are no wider than that
+   many times it, while the union stays hand-sized (the rest of a hand the
+   split cut off: a fist touching a face is split at its thumb's crease
+   too; the face is wider). Parts of the same
    hand that depth jumps split off (curled fingers in front of the palm)
    rejoin it (``regrow_*``), and pixels without depth inside its silhouette
    are filled in (``fill_holes_px``).
