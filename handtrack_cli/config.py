@@ -91,10 +91,10 @@ class CandidateConfig:
                                     "or a fist; a face is wider); 0 = no limit", default=0.06)
     neck_radius_m: float = _doc("a blob too large for a hand is split where it narrows below this inscribed radius "
                                 "(a hand touching a face: at the thumb), metres; 0 = never split", default=0.015)
-    merge_width_ratio: float = _doc("after such a split, the part chosen as the hand joins the parts of the split it "
-                                    "touches no wider than this times it (inscribed disc) if the union is hand-sized; "
-                                    "0 = never. Robust suite, 5 seeds, at 1.5: 8.21 -> 8.16 mm with colour, 10.17 -> "
-                                    "9.91 without, but a fist 14.5 -> 15.4", default=0.0)
+    merge_width_ratio: float = _doc("after such a split, the chosen part joins the parts it touches no wider than this "
+                                    "times it (inscribed disc) if the union is hand-sized; 0 = never. Robust suite, 5 "
+                                    "seeds, at 1.5: 8.21 -> 8.16 mm with colour, 10.17 -> 9.91 without; a fist 14.5 -> "
+                                    "15.4", default=0.0)
     track_gate_m: float = _doc("when tracking, the hand-sized candidate nearest the previous hand centre is chosen "
                                "if within this distance, metres (else the nearest to the camera)", default=0.15)
     range_margin_m: float = _doc("the working range is the candidate's depth span widened by this, metres",
