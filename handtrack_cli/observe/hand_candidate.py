@@ -240,6 +240,13 @@ def _groups(label: np.ndarray, n: int, ys: np.ndarray, xs: np.ndarray, z: np.nda
             yield sel, ys[sel], xs[sel], z[sel]
 
 
+def _radius_m(ys: np.ndarray, xs: np.ndarray, z: np.ndarray, intrinsics) -> float:
+    """The radius (metres, at the median depth of ``z`` metres) of the largest disc inside pixels ``ys``, ``xs``."""
+    piece = np.zeros((ys.max() - ys.min() + 1, xs.max() - xs.min() + 1), dtype=bool)
+    piece[ys - ys.min(), xs - xs.min()] = True
+    return inscribed_radius_px(piece) * float(np.median(z)) / intrinsics.fx
+
+
 def _hand_sized(ys, xs, z, pts, intrinsics, cfg) -> tuple[bool, float, float]:
     """Whether pixels ``ys``, ``xs`` at depths ``z`` (m), points ``pts`` (n, 3) m, are hand-sized: area
     and diagonal (metres) within the bounds, and no disc inside them wider than a palm (a face, a torso
@@ -249,9 +256,7 @@ def _hand_sized(ys, xs, z, pts, intrinsics, cfg) -> tuple[bool, float, float]:
     length = float(np.hypot(*span))
     ok = bool(len(z) >= 20 and cfg.min_area_m2 <= a <= cfg.max_area_m2 and length <= cfg.max_extent_m)
     if ok and cfg.max_palm_radius_m > 0:
-        piece = np.zeros((ys.max() - ys.min() + 1, xs.max() - xs.min() + 1), dtype=bool)
-        piece[ys - ys.min(), xs - xs.min()] = True
-        ok = inscribed_radius_px(piece) * float(np.median(z)) / intrinsics.fx <= cfg.max_palm_radius_m
+        ok = _radius_m(ys, xs, z, intrinsics) <= cfg.max_palm_radius_m
     return ok, a, length
 
 
@@ -373,13 +378,6 @@ def _regrow(mask: np.ndarray, chosen: dict, d: np.ndarray, valid: np.ndarray, in
     out = mask.copy()
     out[box] = keep[lab] & near
     return out
-
-
-def _radius_m(ys: np.ndarray, xs: np.ndarray, z: np.ndarray, intrinsics) -> float:
-    """The radius (metres, at the median depth of ``z`` metres) of the largest disc inside pixels ``ys``, ``xs``."""
-    piece = np.zeros((ys.max() - ys.min() + 1, xs.max() - xs.min() + 1), dtype=bool)
-    piece[ys - ys.min(), xs - xs.min()] = True
-    return inscribed_radius_px(piece) * float(np.median(z)) / intrinsics.fx
 
 
 def _join_split_parts(chosen: dict, intrinsics, cfg, shape, offset) -> dict:
