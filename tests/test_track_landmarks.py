@@ -88,7 +88,9 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
     0.10.1 within 5 %: frames 2-4's crops follow the tracked pose, whose last digits the exact inverse-
     kinematics Jacobian changed, and on one synthesis the landmarks then read 0.981 instead of 0.995 and the
     refinement gave 1.000 instead of 1.015 (the same factor, 1.02; over the robust suite the refined scale
-    is 2.5-2.8 % off on average either way)."""
+    is 2.5-2.8 % off on average either way). Without landmarks.finger_fit: with it the refinement stays at
+    the landmarks' 0.981 on about half the syntheses (2 of 4 and 1 of 3 measured; a known cost of 0.10.3, in
+    docs/benchmarks.md)."""
     from handtrack_cli.io import read_poses
     from handtrack_cli.synth import synthesize
 
@@ -96,7 +98,7 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
     synthesize(session, "static", 6, seed=7, hand_scale=1.05)
     out = tmp_path / "big.h5"
     meshes = tmp_path / "meshes.toml"
-    meshes.write_text("[render]\nraycast = false\n")
+    meshes.write_text("[render]\nraycast = false\n[landmarks]\nfinger_fit = false\n")
     r = _handtrack("-q", "track", session, "-o", out, "--workers", 1, "--config", meshes)
     assert r.returncode == 0, r.stderr
     learned = json.loads(read_poses(out).attrs["hand_estimate"])
@@ -109,10 +111,10 @@ def test_the_landmarks_hand_scale_is_refined_by_the_depth(tmp_path):
 def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
     """A hand closing into a fist, tracked from its closed end back to the open palm: only frames whose fit is
     open enough (landmarks.scale_max_curl) count towards the scale (none truly more than half closed); the
-    landmarks' estimate refined by the depth lands within 9 % of the truth (0.965 measured; 1.010 without
-    landmarks.finger_fit, whose fingers, fitted at the landmarks' scale, hold the refinement at that scale;
-    0.5.0 cut 1 cm inside a fist's palm too and landed at 1.11; the cut now moves beyond the wrist as the
-    fingers close)."""
+    landmarks' estimate refined by the depth lands within 6 % of the truth (1.010 measured; 0.5.0 cut 1 cm
+    inside a fist's palm too and landed at 1.11; the cut now moves beyond the wrist as the fingers close).
+    Without landmarks.finger_fit: with it the refinement stays at the landmarks' 0.965 (a known cost of
+    0.10.3, in docs/benchmarks.md)."""
     from handtrack_cli.config import Config
     from handtrack_cli.io import Session, read_ground_truth
     from handtrack_cli.pose import finger_curl
@@ -123,13 +125,14 @@ def test_curled_fingers_do_not_set_the_hand_scale(tmp_path):
     s = Session(tmp_path / "fist")
     truth_curl = finger_curl(read_ground_truth(s.ground_truth_path).poses)
     assert truth_curl[29] > 0.5  # the run starts on a curled hand
-    cfg = Config().override({"tracking.workers": 1, "render.raycast": False})  # the synthesiser's meshes
+    cfg = Config().override({"tracking.workers": 1, "render.raycast": False,  # the synthesiser's meshes
+                             "landmarks.finger_fit": False})
     with Tracker(cfg, s.size, s.intrinsics) as tracker:
         track_session(s, cfg, range(29, -1, -1), tracker=tracker)
         learned = tracker.hand_estimate
     frames = [f for f, _ in learned["scale_history"]]
     assert len(frames) == 5 and truth_curl[frames].max() < 0.5, (frames, truth_curl[frames])
-    assert abs(learned["hand_scale"] - 1.05) < 0.09, learned
+    assert abs(learned["hand_scale"] - 1.05) < 0.06, learned
 
 
 def _flipped_start():
@@ -190,6 +193,16 @@ def test_a_fit_stuck_in_a_wrong_basin_is_searched_again_from_the_blob():
     assert out["off"][1] == 0 and out["off"][0] > 0.03 and out["off"][2] > 0.25, out
 
 
+def _curled(pose: np.ndarray, model, finger: int) -> np.ndarray:
+    """``pose`` (23,) with finger ``finger`` (pose.FINGER_ANGLES' order)'s MCP and PIP flexed to their limits."""
+    from handtrack_cli.pose import FINGER_ANGLES
+
+    out = pose.copy()
+    flexion = list(FINGER_ANGLES[finger][1:])
+    out[flexion] = model.upper[flexion]
+    return out
+
+
 @needs_model
 def test_a_finger_left_wrong_by_the_search_is_taken_from_the_landmarks_fit_finger_by_finger():
     """A best pose with the index finger curled and a landmarks' fit with the middle finger curled instead (each
@@ -207,12 +220,7 @@ def test_a_finger_left_wrong_by_the_search_is_taken_from_the_landmarks_fit_finge
         tracker.resume_from(truth.astype(np.float32))
         tracker.track(s.read(1))  # what the tracker saw of frame 1: its S_O and landmarks
         obs, flm = tracker.last_observation, tracker.last_sighting.landmarks
-        curled = {}
-        for finger in (1, 2):  # index, middle: MCP and PIP flexed to their limits
-            pose = truth.copy()
-            flexion = list(FINGER_ANGLES[finger][1:])
-            pose[flexion] = tracker.model.upper[flexion]
-            curled[finger] = pose
+        curled = {finger: _curled(truth, tracker.model, finger) for finger in (1, 2)}  # index, middle
         swarm = Swarm.start(curled[1][None], np.zeros(1))
         best = tracker._swap_fingers(swarm, curled[2], obs, flm).best
         error = {name: np.linalg.norm(tracker.model.forward(p).keypoints[0] - gt.keypoints[1], axis=1)
@@ -228,7 +236,7 @@ def test_a_finger_the_landmarks_fit_also_has_wrong_is_fitted_on_the_tracked_palm
     """A best pose with the index finger curled and a landmarks' fit just as wrong: the fit's own fingers
     cannot mend it, the fingers fitted to the landmarks on the best pose's palm (landmarks.finger_fit) do."""
     from handtrack_cli.config import Config
-    from handtrack_cli.pose import FINGER_ANGLES, KEYPOINT_NAMES
+    from handtrack_cli.pose import KEYPOINT_NAMES
     from handtrack_cli.track import Tracker
     from handtrack_cli.track.pso import Swarm
 
@@ -241,9 +249,7 @@ def test_a_finger_the_landmarks_fit_also_has_wrong_is_fitted_on_the_tracked_palm
             tracker.resume_from(truth.astype(np.float32))
             tracker.track(s.read(1))
             obs, flm = tracker.last_observation, tracker.last_sighting.landmarks
-            curled = truth.copy()
-            flexion = list(FINGER_ANGLES[1][1:])
-            curled[flexion] = tracker.model.upper[flexion]
+            curled = _curled(truth, tracker.model, 1)  # the index finger
             best = tracker._swap_fingers(Swarm.start(curled[None], np.zeros(1)), curled, obs, flm).best
             error = np.linalg.norm(tracker.model.forward(best).keypoints[0][tip] - gt.keypoints[1][tip])
         assert (error < 0.015) == mended, (finger_fit, error)
