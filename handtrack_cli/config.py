@@ -61,6 +61,10 @@ class SegmentConfig:
                                     "candidate, the colour is not trusted on that frame and S_O is the candidate "
                                     "(skin then only trims a sleeve or a shadow, not a hand the colour model "
                                     "half-misses)", default=0.9)
+    skin_rim_px: int = _doc("with 'depth+skin': the candidate's non-skin pixels leave S_O only where they are "
+                            "thicker than a disc of this radius, pixels (a sleeve, a shadow); the rim where the "
+                            "hand's colour blends with the background stays; 0 = every non-skin pixel leaves",
+                            default=1)
 
 
 @dataclass(frozen=True)
@@ -256,6 +260,11 @@ class TrackingConfig:
                                      "the margin moves linearly from forearm_cut_m (curl 0) to this: a cut inside a "
                                      "fist's palm leaves the model nothing to hold it and it slides up the hand",
                                      default=0.005)
+    start_cut: bool = _doc("on a frame without a previous pose (a start, a re-initialisation), drop the observation "
+                           "beyond the landmarks' wrist along their wrist -> middle MCP axis, when the landmarks are "
+                           "found (the depth's wrist cut leaves a stub of arm on a fist or an edge-on hand)", default=True)
+    start_cut_m: float = _doc("where that cut lies beyond the landmarks' wrist, metres (robust suite, the observation's "
+                              "IoU with the true mask: 0.827 uncut, 0.845 at 0.01, 0.836 at 0)", default=0.01)
     backward_frames: int = _doc("offline start-up: from each (re-)initialisation, this many frames are tracked "
                                 "again backwards from the next frame's pose, their forward pose a particle of "
                                 "each search; 0 = forward only (before 0.8.0; 25 in 0.8.0)", default=35)

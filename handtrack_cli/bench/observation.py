@@ -70,11 +70,23 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / max(int((a | b).sum()), 1))
 
 
-def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str) -> list[float]:
-    """Per-frame IoU of S_O against ``truth`` (N, H, W) for one ``variant``: 'colour', 'cast' or 'depth'."""
+def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str, start_cut: bool = False) -> list[float]:
+    """Per-frame IoU of S_O against ``truth`` (N, H, W) for one ``variant``: 'colour', 'cast' or 'depth'.
+
+    With ``start_cut`` (and ``landmarks.enabled``), S_O is the one the tracker fits on a frame without a
+    previous pose: cut at the landmarks' wrist (:func:`~handtrack_cli.track.policies.cut_at_landmarks`,
+    ``tracking.start_cut``) where the landmark network finds the hand; the network crops at the blob or
+    at its own landmarks of the frame before, as the tracker's does without a pose.
+    """
+    from ..landmarks import LandmarkStage
+    from ..model import HandModel
     from ..observe import Segmenter, SkinModel
+    from ..pose import MIDDLE_TIP
+    from ..track.policies import cut_at_landmarks
 
     seg = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment, cfg.candidate, cfg.adapt)
+    stage = LandmarkStage(cfg.landmarks, session.intrinsics) if start_cut and cfg.landmarks.enabled else None
+    hand_length = float(np.linalg.norm(HandModel.from_config(cfg.hand).rest_keypoints_local()[MIDDLE_TIP]))
     previous, out = None, []
     for i, frame in enumerate(session.frames()):
         if variant == "cast":
@@ -83,6 +95,9 @@ def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str) -> list[flo
             frame = dataclasses.replace(frame, rgb=None)
         obs = seg.observe(frame, session.intrinsics, previous)
         previous = obs.centroid_m if obs.hand_found else None
+        if stage is not None and obs.hand_found:
+            flm = stage.observe(frame.rgb, frame.depth, obs.mask, hand_length)
+            obs = cut_at_landmarks(obs, flm, session.intrinsics, cfg.tracking)
         out.append(_iou(obs.mask, truth[i]))
     return out
 
@@ -250,7 +265,7 @@ def robust_observation_suite(root: Path, frames: int | None = None, budget: str 
         row = {"motion": seq.name, "seed": seq.seed, "frames": len(s)}
         for name, cfg, variant in (("before_colour", cfg_before, "colour"), ("after_colour", cfg_after, "colour"),
                                    ("after_depth", cfg_after, "depth")):
-            row[f"iou_{name}"] = float(np.mean(mask_ious(s, truth, cfg, variant)))
+            row[f"iou_{name}"] = float(np.mean(mask_ious(s, truth, cfg, variant, start_cut=name != "before_colour")))
         if track:
             runs = [("before", cfg_before, path), ("after", cfg_after, path)]
             if depth_track:
@@ -281,8 +296,9 @@ def robust_observation_markdown(result: dict) -> str:
         f"random hands, skin tones, exposures and casts, faces beside, behind and touching the hand, bare "
         f"forearms, distractors). IoU of S_O against each session's true hand mask (`mask/`), mean over the "
         f"frames; *before* = the thesis's skin blobs with the fixed model (`segment.isolation = \"skin\"`, "
-        f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour; the observation "
-        f"stage alone, as on a first frame. *Fitted*: the S_O the tracker's swarm fitted in each frame (the "
+        f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour; the S_O the "
+        f"tracker fits on a frame without a previous pose (a start): the observation stage, cut at the "
+        f"landmarks' wrist where the landmark network finds the hand (`tracking.start_cut`). *Fitted*: the S_O the tracker's swarm fitted in each frame (the "
         f"candidate found at the previous hand and cut at the previous pose's wrist, `tracking.forearm_cut_m`)."
         + (f" Tracking at {_budget_label(result['budget'])}: mean 21-keypoint error over the frames with an "
            f"estimate (mm) / % of frames under 50 mm / % of frames with an estimate." if track else ""),

@@ -27,7 +27,8 @@ image, a body or a table is never the hand, and a colour cast does not lose it:
    pixels (:class:`~handtrack_cli.observe.skin_adapt.AdaptiveSkin`), blended
    with the prior; strong / weak classes and hysteresis as above;
 3. S_O = the candidate's skin pixels (skin refines the silhouette: a sleeve,
-   a shadow), or the candidate itself when skin covers less than
+   a shadow; a non-skin rim no thicker than ``skin_rim_px``, where the hand's
+   colour blends with the background, stays), or the candidate itself when skin covers less than
    ``min_skin_fraction`` of it (the colour cannot be trusted on that frame);
    D_O = the depth inside S_O within the working range (and ``hand_radius_m``
    of the previous hand).
@@ -127,6 +128,15 @@ def _box_around(mask: np.ndarray, pad: int) -> tuple[slice, slice]:
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     return (slice(max(0, int(rows[0]) - pad), min(h, int(rows[-1]) + pad + 1)),
             slice(max(0, int(cols[0]) - pad), min(w, int(cols[-1]) + pad + 1)))
+
+
+def _thick(mask: np.ndarray, radius_px: int) -> np.ndarray:
+    """The parts of ``mask`` (h, w) bool that a disc of ``radius_px`` pixels fits in (its morphological
+    opening): a sleeve or a shadow, not a rim one or two pixels wide. ``radius_px`` 0: ``mask`` itself."""
+    if radius_px <= 0:
+        return mask
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    return cv2.morphologyEx(np.ascontiguousarray(mask).view(np.uint8), cv2.MORPH_OPEN, disc).view(bool)
 
 
 def median_filtered(rgb: np.ndarray, ksize: int, box: tuple[slice, slice] | None = None) -> np.ndarray:
@@ -263,7 +273,7 @@ class Segmenter:
             skin = skin[win]
             if not cfg.mask_dilated:
                 skin &= classes[win] != 0
-            refined = mask & skin
+            refined = mask & ~_thick(mask & ~skin, cfg.skin_rim_px)
             if refined.sum() >= cfg.min_skin_fraction * mask.sum():
                 mask, colour = refined, "refined"
         lo_mm, hi_mm = 1000.0 * cand.range_m[0], 1000.0 * cand.range_m[1]

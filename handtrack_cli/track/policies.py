@@ -5,6 +5,7 @@
 * :func:`track_lost` -- loss detection from the score and the model-to-blob distance;
 * :func:`blob_poses` -- (re-)initialisation poses placed at the observed blob, along its axis;
 * :func:`cut_forearm` -- the observation without the skin beyond the wrist;
+* :func:`cut_at_landmarks` -- the same cut at the landmarks' wrist, on a frame without a previous pose;
 * :func:`far_from_landmarks`, :func:`score_jumped` -- loss detection with learned landmarks (issue 16);
 * :func:`orientation_poses` -- start poses at the blob in many orientations (no landmarks);
 * :func:`reach_blob_end` -- a start pose moved along its axis until its fingers reach the blob's end.
@@ -153,6 +154,18 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
     centre = robust_centre(intrinsics.backproject(us + x0, vs + y0, depth_mm[box][vs, us].astype(np.float64) * 1e-3))
     return dataclasses.replace(obs, mask=mask, depth_mm=depth_mm,
                                centroid_m=obs.centroid_m if centre is None else centre)
+
+
+def cut_at_landmarks(obs: Observation, flm, intrinsics: Intrinsics, tc: TrackingConfig) -> Observation:
+    """The observation of a frame without a previous pose (a start, a re-initialisation) cut beyond the
+    landmarks' wrist (:func:`cut_forearm` with the lifted landmarks ``flm.points_m`` as the keypoints, at
+    ``tc.start_cut_m``), when ``tc`` (the tracking configuration) has ``start_cut`` and the landmarks
+    ``flm`` (or None) were found with the wrist and the middle MCP lifted; else ``obs`` as it is. The
+    depth's wrist cut (the candidate's width profile) leaves a stub of arm where the wrist is no neck:
+    a fist, an edge-on hand."""
+    if not tc.start_cut or flm is None or not flm.found or not np.isfinite(flm.points_m[[WRIST, MIDDLE_MCP]]).all():
+        return obs
+    return cut_forearm(obs, flm.points_m, intrinsics, tc.start_cut_m)
 
 
 def forearm_margin(curl: float, open_m: float, fist_m: float) -> float:

@@ -57,6 +57,7 @@ from ..timing import StageTimer
 from .objective import Objective, TiledObservation, penalty
 from .policies import (
     blob_poses,
+    cut_at_landmarks,
     cut_forearm,
     far_from_landmarks,
     forearm_margin,
@@ -497,6 +498,8 @@ class Tracker:
         obs, flm = sight.observation, sight.landmarks
         if prev_kp is not None and self.cfg.tracking.forearm_cut:
             obs = cut_forearm(obs, prev_kp, self.intrinsics, self._forearm_margin(sight.colour))
+        elif prev_kp is None:
+            obs = cut_at_landmarks(obs, flm, self.intrinsics, self.cfg.tracking)
         self.last_observation = obs
         rng = np.random.default_rng([self.cfg.pso.seed, sight.frame_index] + ([1] if backward else []))
         t_opt = time.perf_counter()
