@@ -61,10 +61,10 @@ class SegmentConfig:
                                     "candidate, the colour is not trusted on that frame and S_O is the candidate "
                                     "(skin then only trims a sleeve or a shadow, not a hand the colour model "
                                     "half-misses)", default=0.9)
-    skin_rim_px: int = _doc("with 'depth+skin': the candidate's non-skin pixels leave S_O only where they are "
-                            "thicker than a disc of this radius, pixels (a sleeve, a shadow); the rim where the "
-                            "hand's colour blends with the background stays; 0 = every non-skin pixel leaves",
-                            default=1)
+    skin_rim_px: int = _doc("with 'depth+skin': the candidate's non-skin pixels leave S_O only where a disc of "
+                            "this radius fits in them, pixels (a sleeve, not the rim where the hand's colour blends "
+                            "with the background); 0 = all leave. Robust suite at 1: IoU +0.005, tracking 8.21 -> "
+                            "8.29 mm", default=0)
 
 
 @dataclass(frozen=True)
@@ -265,6 +265,10 @@ class TrackingConfig:
                            "found (the depth's wrist cut leaves a stub of arm on a fist or an edge-on hand)", default=True)
     start_cut_m: float = _doc("where that cut lies beyond the landmarks' wrist, metres (robust suite, the observation's "
                               "IoU with the true mask: 0.827 uncut, 0.845 at 0.01, 0.836 at 0)", default=0.01)
+    start_cut_straightness: float = _doc("... only when the landmarks' fingers are at least this straight "
+                                         "(pose.finger_straightness of the network's metric landmarks: a fist "
+                                         "about 0.5, an open hand 0.9-1); a fist keeps its stub of arm (cut, it "
+                                         "tracked 0.6 mm worse)", default=0.8)
     backward_frames: int = _doc("offline start-up: from each (re-)initialisation, this many frames are tracked "
                                 "again backwards from the next frame's pose, their forward pose a particle of "
                                 "each search; 0 = forward only (before 0.8.0; 25 in 0.8.0)", default=35)

@@ -125,6 +125,19 @@ def finger_curl(poses: np.ndarray) -> np.ndarray:
     return (p[..., flex] / POSE_UPPER[flex]).mean(axis=-1)
 
 
+def finger_straightness(keypoints: np.ndarray) -> np.ndarray:
+    """How straight the four fingers are: (...,) mean over index .. little of the distance from the MCP to
+    the tip over the length of the finger's three segments, for ``keypoints`` (..., 21, 3) (any unit; the
+    keypoint order above). 1 a straight finger; a fist about 0.5 (the robust suite's landmarks: 0.88-0.99
+    on its open hands, 0.46-0.58 on a fist and a pointing hand)."""
+    k = np.asarray(keypoints, dtype=np.float64)
+    chains = np.array([INDEX_MCP, MIDDLE_MCP, RING_MCP, LITTLE_MCP])[:, None] + np.arange(4)  # (4, 4) MCP .. tip
+    pts = k[..., chains, :]  # (..., 4 fingers, 4 joints, 3)
+    length = np.linalg.norm(np.diff(pts, axis=-2), axis=-1).sum(axis=-1)
+    reach = np.linalg.norm(pts[..., 3, :] - pts[..., 0, :], axis=-1)
+    return (reach / np.maximum(length, 1e-12)).mean(axis=-1)
+
+
 # --- named poses ---------------------------------------------------------------------------------
 # Joint angles in degrees, in pose-vector order (thumb CMC AA, CMC FE, MCP FE, IP FE, then
 # MCP AA, MCP FE, PIP FE of index, middle, ring, little) and a hand orientation (axis, degrees)

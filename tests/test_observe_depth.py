@@ -169,6 +169,23 @@ def test_a_fist_split_at_its_thumbs_crease_against_a_face_is_joined_again_withou
         assert (obs.mask[lower].mean() > 0.9) == joined, (ratio, obs.mask[lower].mean())
 
 
+def test_the_blended_rim_of_the_hand_stays_in_s_o_and_a_sleeves_cuff_does_not():
+    """A hand whose outermost pixel ring blends its colour with the background, and a sleeve's cuff over the
+    base of the palm: with ``skin_rim_px`` 1, S_O keeps the rim and drops the cuff; counting the rim as
+    non-skin (0, the default) puts the skin below ``min_skin_fraction`` of the candidate, and S_O falls back
+    to it, cuff and all."""
+    rgb, depth, truth = hand_scene(face_touches=False)
+    rim = truth & ~cv2.erode(truth.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+    rgb[rim] = (rgb[rim].astype(np.int32) + (150, 165, 185)) // 2  # half hand, half background
+    cuff = truth & ~rim & (np.arange(H)[:, None] >= 140)  # the palm's lowest 9 rows
+    rgb[cuff] = (45, 95, 80)  # the sleeve's green
+    obs = segmenter(skin_rim_px=1).observe(Frame(0, rgb, depth), K)
+    assert obs.colour == "refined" and obs.mask[rim].mean() > 0.8 and obs.mask[cuff].mean() < 0.1
+    assert iou(obs.mask, truth & ~cuff) > 0.95
+    rimless = segmenter().observe(Frame(0, rgb, depth), K)
+    assert rimless.colour == "depth" and rimless.mask[cuff].all()
+
+
 def test_the_forearm_is_cut_at_the_wrist_from_depth_alone():
     """Depth only: the forearm reaching the image edge is cut off near the wrist (sleeve or bare)."""
     rgb, depth, truth = hand_scene(face_touches=False)

@@ -3,6 +3,8 @@ forearm cut (handtrack_cli.track.policies)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,12 +12,13 @@ from handtrack_cli.camera import Intrinsics
 from handtrack_cli.config import InitConfig, TrackingConfig
 from handtrack_cli.model import HandModel
 from handtrack_cli.observe import Observation
-from handtrack_cli.pose import ANGLES, POS, POSE_LOWER, POSE_UPPER, QUAT, finger_curl, named_pose
+from handtrack_cli.pose import ANGLES, POS, POSE_LOWER, POSE_UPPER, QUAT, finger_curl, finger_straightness, named_pose
 from handtrack_cli.rotations import quaternion_to_matrix
 from handtrack_cli.track import disturbance_amplitudes
 from handtrack_cli.track.policies import (
     JOINT_DEPTH_BEHIND_SKIN_M,
     blob_poses,
+    cut_at_landmarks,
     cut_forearm,
     forearm_margin,
     predict_pose,
@@ -216,6 +219,36 @@ def test_forearm_cut_removes_the_pixels_beyond_the_wrist_along_either_axis():
     keypoints[9, :2] = intr.backproject(np.array(70.0), np.array(60.0), np.array(0.5))[:2]
     cut = cut_forearm(obs, keypoints, intr, 0.01)
     assert np.array_equal(cut.mask[:, 30:], obs.mask[:, 30:]) and not cut.mask[:, :30].any()
+
+
+def test_a_start_is_cut_at_the_landmarks_wrist_only_when_they_were_found_with_it():
+    """Without a previous pose, S_O is cut beyond the lifted landmarks' wrist by ``start_cut_m`` (as
+    ``cut_forearm`` cuts at a pose's) when their fingers are open; landmarks not found, a wrist not lifted,
+    curled fingers (a fist keeps its stub of arm), or ``start_cut`` off: no cut."""
+    from handtrack_cli.landmarks import FrameLandmarks
+
+    intr = Intrinsics(fx=500.0, fy=500.0, cx=40.0, cy=50.0)
+    points = np.full((21, 3), 0.5)
+    points[0] = intr.backproject(np.array(40.0), np.array(60.0), np.array(0.5))  # the wrist at pixel (40, 60)
+    points[9] = intr.backproject(np.array(40.0), np.array(30.0), np.array(0.5))  # the middle MCP above it
+    world = np.zeros((21, 3))  # the network's metric landmarks: four straight fingers, 2 cm segments
+    for i, mcp in enumerate((5, 9, 13, 17)):
+        world[mcp:mcp + 4] = [[0.02 * i, -0.08 - 0.02 * j, 0.0] for j in range(4)]
+    flm = FrameLandmarks(intr.project(points), 0.95, 0.9, points, np.ones(21, bool), world, True, np.ones(21), 120.0)
+    obs, tc = _forearm_observation(), TrackingConfig()
+    cut = cut_at_landmarks(obs, flm, intr, tc)
+    rows = 60 + int(round(tc.start_cut_m * intr.fx / 0.5))  # the last row kept
+    assert np.array_equal(cut.mask[:rows + 1], obs.mask[:rows + 1]) and not cut.mask[rows + 1:].any()
+    assert np.array_equal(cut.mask, cut_forearm(obs, points, intr, tc.start_cut_m).mask)
+    unlifted = points.copy()
+    unlifted[0] = np.nan
+    fist = world.copy()
+    fist[[8, 12, 16, 20]] = fist[[5, 9, 13, 17]] + [0.0, 0.0, 0.01]  # each tip folded back beside its MCP
+    assert finger_straightness(fist) < 0.2
+    for flm_, tc_ in ((None, tc), (dataclasses.replace(flm, found=False), tc),
+                      (dataclasses.replace(flm, points_m=unlifted), tc), (dataclasses.replace(flm, world_m=fist), tc),
+                      (flm, TrackingConfig(start_cut=False))):
+        assert cut_at_landmarks(obs, flm_, intr, tc_) is obs
 
 
 def test_forearm_cut_leaves_the_observation_when_it_cannot_tell():

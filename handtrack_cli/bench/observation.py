@@ -298,7 +298,8 @@ def robust_observation_markdown(result: dict) -> str:
         f"frames; *before* = the thesis's skin blobs with the fixed model (`segment.isolation = \"skin\"`, "
         f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour; the S_O the "
         f"tracker fits on a frame without a previous pose (a start): the observation stage, cut at the "
-        f"landmarks' wrist where the landmark network finds the hand (`tracking.start_cut`). *Fitted*: the S_O the tracker's swarm fitted in each frame (the "
+        f"landmarks' wrist where the landmark network finds the hand (`tracking.start_cut`). *Fitted*: the S_O "
+        f"the tracker's swarm fitted in each frame (the "
         f"candidate found at the previous hand and cut at the previous pose's wrist, `tracking.forearm_cut_m`)."
         + (f" Tracking at {_budget_label(result['budget'])}: mean 21-keypoint error over the frames with an "
            f"estimate (mm) / % of frames under 50 mm / % of frames with an estimate." if track else ""),

@@ -20,7 +20,7 @@ import numpy as np
 from ..camera import Intrinsics
 from ..config import TrackingConfig
 from ..observe import Observation, robust_centre
-from ..pose import MIDDLE_MCP, POS, QUAT, WRIST, project_to_pose_space
+from ..pose import MIDDLE_MCP, POS, QUAT, WRIST, finger_straightness, project_to_pose_space
 from ..rotations import quat_from_axis_angle, quat_multiply, quaternion_to_matrix
 from .pso import disturbed_copies
 
@@ -159,11 +159,15 @@ def cut_forearm(obs: Observation, keypoints: np.ndarray, intrinsics: Intrinsics,
 def cut_at_landmarks(obs: Observation, flm, intrinsics: Intrinsics, tc: TrackingConfig) -> Observation:
     """The observation of a frame without a previous pose (a start, a re-initialisation) cut beyond the
     landmarks' wrist (:func:`cut_forearm` with the lifted landmarks ``flm.points_m`` as the keypoints, at
-    ``tc.start_cut_m``), when ``tc`` (the tracking configuration) has ``start_cut`` and the landmarks
-    ``flm`` (or None) were found with the wrist and the middle MCP lifted; else ``obs`` as it is. The
-    depth's wrist cut (the candidate's width profile) leaves a stub of arm where the wrist is no neck:
-    a fist, an edge-on hand."""
+    ``tc.start_cut_m``), when ``tc`` (the tracking configuration) has ``start_cut``, the landmarks ``flm``
+    (or None) were found with the wrist and the middle MCP lifted, and their fingers are open (the
+    :func:`~handtrack_cli.pose.finger_straightness` of the network's metric landmarks ``flm.world_m`` at
+    least ``tc.start_cut_straightness``); else ``obs`` as it is. The depth's wrist cut (the candidate's
+    width profile) leaves a stub of arm where the wrist is no neck; a fist is left its stub, as the
+    forearm cut leaves it one (:func:`forearm_margin`): cut, it has nothing to hold the model to it."""
     if not tc.start_cut or flm is None or not flm.found or not np.isfinite(flm.points_m[[WRIST, MIDDLE_MCP]]).all():
+        return obs
+    if not finger_straightness(flm.world_m) >= tc.start_cut_straightness:
         return obs
     return cut_forearm(obs, flm.points_m, intrinsics, tc.start_cut_m)
 
