@@ -263,8 +263,9 @@ class TrackingConfig:
     start_cut: bool = _doc("on a frame without a previous pose (a start, a re-initialisation), drop the observation "
                            "beyond the landmarks' wrist along their wrist -> middle MCP axis, when the landmarks are "
                            "found (the depth's wrist cut leaves a stub of arm on a fist or an edge-on hand)", default=True)
-    start_cut_m: float = _doc("where that cut lies beyond the landmarks' wrist, metres (robust suite, the observation's "
-                              "IoU with the true mask: 0.827 uncut, 0.845 at 0.01, 0.836 at 0)", default=0.01)
+    start_cut_m: float = _doc("where that cut lies beyond the landmarks' wrist, metres (robust suite, every frame cut "
+                              "so, fists too: IoU with the true mask 0.822 uncut, 0.836 at 0, 0.839 at 0.01)",
+                              default=0.01)
     start_cut_straightness: float = _doc("... only when the landmarks' fingers are at least this straight "
                                          "(pose.finger_straightness of the network's metric landmarks: a fist "
                                          "about 0.5, an open hand 0.9-1); a fist keeps its stub of arm (cut, it "
