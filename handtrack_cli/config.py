@@ -261,8 +261,9 @@ class TrackingConfig:
                                      "fist's palm leaves the model nothing to hold it and it slides up the hand",
                                      default=0.005)
     start_cut: bool = _doc("on a frame without a previous pose (a start, a re-initialisation), drop the observation "
-                           "beyond the landmarks' wrist along their wrist -> middle MCP axis, when the landmarks are "
-                           "found (the depth's wrist cut leaves a stub of arm on a fist or an edge-on hand)", default=True)
+                           "beyond the landmarks' wrist along their wrist -> middle MCP axis, when they are found "
+                           "(the depth's wrist cut finds no neck where the wrist widens gently into the arm)",
+                           default=True)
     start_cut_m: float = _doc("where that cut lies beyond the landmarks' wrist, metres (robust suite, every frame cut "
                               "so, fists too: IoU with the true mask 0.822 uncut, 0.836 at 0, 0.839 at 0.01)",
                               default=0.01)

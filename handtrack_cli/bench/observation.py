@@ -75,7 +75,7 @@ def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str, start_cut: 
 
     With ``start_cut`` (and ``landmarks.enabled``), S_O is the one the tracker fits on a frame without a
     previous pose: cut at the landmarks' wrist (:func:`~handtrack_cli.track.policies.cut_at_landmarks`,
-    ``tracking.start_cut``) where the landmark network finds the hand; the network crops at the blob or
+    ``tracking.start_cut``) where the landmark network finds the hand with its fingers open; it crops at the blob or
     at its own landmarks of the frame before, as the tracker's does without a pose.
     """
     from ..landmarks import LandmarkStage
@@ -298,7 +298,8 @@ def robust_observation_markdown(result: dict) -> str:
         f"frames; *before* = the thesis's skin blobs with the fixed model (`segment.isolation = \"skin\"`, "
         f"`adapt.enabled = false`), *after* = the defaults, *depth* = the frames without colour; the S_O the "
         f"tracker fits on a frame without a previous pose (a start): the observation stage, cut at the "
-        f"landmarks' wrist where the landmark network finds the hand (`tracking.start_cut`). *Fitted*: the S_O "
+        f"landmarks' wrist where the landmark network finds the hand with its fingers open (`tracking.start_cut`). "
+        f"*Fitted*: the S_O "
         f"the tracker's swarm fitted in each frame (the "
         f"candidate found at the previous hand and cut at the previous pose's wrist, `tracking.forearm_cut_m`)."
         + (f" Tracking at {_budget_label(result['budget'])}: mean 21-keypoint error over the frames with an "
