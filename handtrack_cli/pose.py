@@ -128,8 +128,8 @@ def finger_curl(poses: np.ndarray) -> np.ndarray:
 def finger_straightness(keypoints: np.ndarray) -> np.ndarray:
     """How straight the four fingers are: (...,) mean over index .. little of the distance from the MCP to
     the tip over the length of the finger's three segments, for ``keypoints`` (..., 21, 3) (any unit; the
-    keypoint order above). 1 a straight finger; a fist about 0.5 (the robust suite's landmarks: 0.88-0.99
-    on its open hands, 0.46-0.58 on a fist and a pointing hand)."""
+    keypoint order above). 1 a straight finger; the model's fist 0.37, its point 0.53 (the robust suite's
+    landmarks: 0.88-0.99 on its open hands, 0.46-0.58 on its fist and its pointing hand)."""
     k = np.asarray(keypoints, dtype=np.float64)
     chains = np.array([INDEX_MCP, MIDDLE_MCP, RING_MCP, LITTLE_MCP])[:, None] + np.arange(4)  # (4, 4) MCP .. tip
     pts = k[..., chains, :]  # (..., 4 fingers, 4 joints, 3)

@@ -37,6 +37,7 @@ from handtrack_cli.pose import (
     POSE_UPPER,
     abduction_differences,
     finger_curl,
+    finger_straightness,
     named_pose,
     parse_pose_vector,
     project_to_pose_space,
@@ -211,6 +212,15 @@ def test_finger_curl_is_zero_open_and_near_one_for_a_fist():
     """finger_curl: 0 for the open palm, above 0.9 for the fist, between for the point (index extended)."""
     curl = finger_curl(np.stack([named_pose(n) for n in ("open-palm", "point", "fist")]))
     assert curl.shape == (3,) and curl[0] == 0.0 and 0.6 < curl[1] < curl[2] and curl[2] > 0.9
+
+
+def test_finger_straightness_of_the_models_keypoints_is_one_open_and_low_for_a_fist(model):
+    """finger_straightness: 1 for the open palm's keypoints, below 0.45 for the fist's, between for the point
+    (the index straight, the other three curled); batched over poses."""
+    kp = model.forward(np.stack([named_pose(n) for n in ("open-palm", "point", "fist")])).keypoints
+    s = finger_straightness(kp)
+    assert s.shape == (3,) and np.isclose(s[0], 1.0) and s[2] < 0.45 < s[1] < 0.9
+    assert np.isclose(finger_straightness(kp[1] * 1000.0), s[1])  # any unit
 
 
 def test_dip_is_two_thirds_of_pip(model):

@@ -221,7 +221,7 @@ def test_forearm_cut_removes_the_pixels_beyond_the_wrist_along_either_axis():
     assert np.array_equal(cut.mask[:, 30:], obs.mask[:, 30:]) and not cut.mask[:, :30].any()
 
 
-def test_a_start_is_cut_at_the_landmarks_wrist_only_when_they_were_found_with_it():
+def test_a_start_is_cut_at_the_landmarks_wrist_only_when_they_were_found_with_open_fingers():
     """Without a previous pose, S_O is cut beyond the lifted landmarks' wrist by ``start_cut_m`` (as
     ``cut_forearm`` cuts at a pose's) when their fingers are open; landmarks not found, a wrist not lifted,
     curled fingers (a fist keeps its stub of arm), or ``start_cut`` off: no cut."""
