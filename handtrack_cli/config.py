@@ -96,9 +96,11 @@ class CandidateConfig:
     neck_radius_m: float = _doc("a blob too large for a hand is split where it narrows below this inscribed radius "
                                 "(a hand touching a face: at the thumb), metres; 0 = never split", default=0.015)
     merge_width_ratio: float = _doc("after such a split, the chosen part joins the parts it touches no wider than this "
-                                    "times it (inscribed disc) if the union is hand-sized; 0 = never. Robust suite, 5 "
-                                    "seeds, at 1.5: 8.21 -> 8.16 mm with colour, 10.17 -> 9.91 without; a fist 14.5 -> "
-                                    "15.4", default=0.0)
+                                    "times it (inscribed disc) if the union is hand-sized; 0 = never (0.10.3: 0; with "
+                                    "fists too, a fist tracked 14.4 -> 15.4 mm)", default=1.5)
+    merge_max_curl: float = _doc("... only when tracking a hand whose previous pose's fingers are less closed than "
+                                 "this (pose.finger_curl: 0 open, 1 a fist; a fist's joined palm brings a stub of "
+                                 "forearm)", default=0.5)
     track_gate_m: float = _doc("when tracking, the hand-sized candidate nearest the previous hand centre is chosen "
                                "if within this distance, metres (else the nearest to the camera)", default=0.15)
     range_margin_m: float = _doc("the working range is the candidate's depth span widened by this, metres",

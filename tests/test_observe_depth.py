@@ -147,9 +147,10 @@ def test_face_at_the_hands_own_depth_is_split_off_at_the_thumb():
         assert iou(obs.mask, truth) > 0.8, (isolation, iou(obs.mask, truth))
 
 
-def test_a_fist_split_at_its_thumbs_crease_against_a_face_is_joined_again_without_the_face():
-    """A fist with a crease across it (where a thumb lies) touching a face 1 cm nearer: the split at the necks
-    cuts the fist in two as well, and S_O holds both halves of the fist but not the face."""
+def test_a_hand_split_across_itself_against_a_face_is_joined_again_when_it_was_open():
+    """A hand with a crease across it touching a face 1 cm nearer: the split at the necks cuts the hand in two
+    as well; S_O holds both halves but not the face when the previous pose was open (``merge_max_curl``), and
+    only the half at the previous hand for a fist, without a previous pose, or with ``merge_width_ratio`` 0."""
     depth = np.full((H, W), 2500, np.uint16)
     z = 0.5
     upper, lower, face = (np.zeros((H, W), np.uint8) for _ in range(3))
@@ -160,13 +161,14 @@ def test_a_fist_split_at_its_thumbs_crease_against_a_face_is_joined_again_withou
     depth[face.astype(bool)] = 490
     depth[(upper | lower).astype(bool)] = 500
     lower, face = lower.astype(bool), face.astype(bool) & ~(upper | lower).astype(bool)
-    for ratio, joined in ((0.0, False), (1.5, True)):
+    for ratio, curl, joined in ((1.5, 0.0, True), (1.5, 0.3, True), (1.5, 0.9, False), (1.5, None, False),
+                                (0.0, 0.0, False)):
         cfg = Config().override({"segment.isolation": "depth", "candidate.merge_width_ratio": ratio})
         obs = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment, cfg.candidate, cfg.adapt).observe(
-            Frame(0, None, depth), K, K.backproject(100, 95, z))  # tracking: the previous hand at the knuckles
+            Frame(0, None, depth), K, K.backproject(100, 95, z), curl)  # tracking: the previous hand at the knuckles
         assert obs.hand_found, obs.reason
-        assert obs.mask[face].mean() < 0.1, (ratio, obs.mask[face].mean())
-        assert (obs.mask[lower].mean() > 0.9) == joined, (ratio, obs.mask[lower].mean())
+        assert obs.mask[face].mean() < 0.1, (ratio, curl, obs.mask[face].mean())
+        assert (obs.mask[lower].mean() > 0.9) == joined, (ratio, curl, obs.mask[lower].mean())
 
 
 def test_the_blended_rim_of_the_hand_stays_in_s_o_and_a_sleeves_cuff_does_not():

@@ -23,12 +23,14 @@ hand from depth:
    does not touch the image border wins (else the nearest of the others);
    when tracking, the one nearest the previous hand centre, within
    ``track_gate_m`` (and, when no hand-sized one is there, the too large
-   piece at the previous hand rather than another blob). With
-   ``merge_width_ratio`` (off by default), a part of a split that wins
-   joins the parts of the split it touches that are no wider than that
-   many times it, while the union stays hand-sized (the rest of a hand the
-   split cut off: a fist touching a face is split at its thumb's crease
-   too; the face is wider). Parts of the same
+   piece at the previous hand rather than another blob). When the caller
+   allows it (``join``: the tracker, for a hand whose previous pose was
+   open, ``merge_max_curl``), a part of a split that wins joins the parts
+   of the split it touches that are no wider than ``merge_width_ratio``
+   times it, while the union stays hand-sized (the rest of a hand the
+   split cut off where it narrows: across the palm of a hand pressed to a
+   face; the face is wider; a fist, whose joined palm brings a stub of
+   forearm, is not joined). Parts of the same
    hand that depth jumps split off (curled fingers in front of the palm)
    rejoin it (``regrow_*``), and pixels without depth inside its silhouette
    are filled in (``fill_holes_px``).
@@ -416,13 +418,14 @@ def _join_split_parts(chosen: dict, intrinsics, cfg, shape, offset) -> dict:
 
 
 def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, float],
-                   previous_centre_m: np.ndarray | None = None) -> HandCandidate:
+                   previous_centre_m: np.ndarray | None = None, join: bool = False) -> HandCandidate:
     """The hand in ``depth_mm`` (H, W) mm from depth alone (see the module doc).
 
     ``cfg`` a :class:`~handtrack_cli.config.CandidateConfig`; ``range_m``
     (near, far) the configured working range, metres (the bound);
     ``previous_centre_m`` (3,) the previous hand centre (camera frame, metres)
-    or None.
+    or None; ``join``: a split's chosen part may join the parts it touches
+    (``merge_width_ratio``; the caller says when: an open hand tracked).
     """
     h, w = depth_mm.shape
     lo_mm, hi_mm = 1000.0 * range_m[0], 1000.0 * range_m[1]
@@ -436,7 +439,7 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
     box = (slice(y0, y1), slice(x0, x1))
     crop_k = dataclasses.replace(intrinsics, cx=intrinsics.cx - x0, cy=intrinsics.cy - y0)
     cand = _candidate(depth_mm[box].astype(np.float32), valid[box], crop_k, cfg, range_m, previous_centre_m,
-                      (h, w), (y0, x0))
+                      (h, w), (y0, x0), join)
     for name in ("mask", "blob"):
         part = getattr(cand, name)
         full = np.zeros((h, w), dtype=bool)
@@ -446,8 +449,8 @@ def hand_candidate(depth_mm: np.ndarray, intrinsics, cfg, range_m: tuple[float, 
     return cand
 
 
-def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previous_centre_m, shape, offset
-               ) -> HandCandidate:
+def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previous_centre_m, shape, offset,
+               join: bool = False) -> HandCandidate:
     """:func:`hand_candidate` on a crop ``d`` (h, w) float32 mm of an image of ``shape`` at ``offset`` (y0, x0);
     ``intrinsics`` are the crop's."""
     h, w = d.shape
@@ -516,7 +519,7 @@ def _candidate(d: np.ndarray, valid: np.ndarray, intrinsics, cfg, range_m, previ
             return HandCandidate(none, False, blobs=len(big), details=details,
                                  reason="no hand-sized depth blob (area or length out of bounds)")
         chosen = good[0]  # the nearest of those inside the image (a hand seldom leaves the picture; an arm does)
-    if "split" in chosen and cfg.merge_width_ratio > 0:
+    if join and "split" in chosen and cfg.merge_width_ratio > 0:
         chosen = _join_split_parts(chosen, intrinsics, cfg, shape, offset)
     mask = none.copy()
     mask[chosen["ys"], chosen["xs"]] = True

@@ -189,20 +189,23 @@ class Segmenter:
         return cls(skin_model if skin_model is not None else SkinModel.from_config(cfg.skin), cfg.segment,
                    cfg.candidate, cfg.adapt)
 
-    def observe(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m: np.ndarray | None = None
-                ) -> Observation:
+    def observe(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m: np.ndarray | None = None,
+                previous_curl: float | None = None) -> Observation:
         """The observation O = (S_O, D_O) of ``frame``; never raises for a frame without a hand.
 
         ``previous_centre_m`` (3,) is the previous hand centre (camera frame,
         metres) or None (first frame, lost track): it picks the blob under
         ``blob_choice = 'nearest'`` (the candidate within ``track_gate_m``) and
-        limits D_O to ``hand_radius_m`` around it. A frame whose ``rgb`` is
-        None (a depth-only session) is isolated from depth alone.
+        limits D_O to ``hand_radius_m`` around it. ``previous_curl``: how closed
+        the previous pose's fingers were (:func:`~handtrack_cli.pose.finger_curl`)
+        or None (no previous pose); below ``candidate.merge_max_curl`` the depth
+        candidate may join the parts of a split (``merge_width_ratio``). A frame
+        whose ``rgb`` is None (a depth-only session) is isolated from depth alone.
         """
         isolation = self.cfg.isolation if frame.rgb is not None else "depth"
         if isolation == "skin":
             return self._observe_skin(frame, intrinsics, previous_centre_m)
-        return self._observe_depth(frame, intrinsics, previous_centre_m, isolation)
+        return self._observe_depth(frame, intrinsics, previous_centre_m, isolation, previous_curl)
 
     def _observe_skin(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m) -> Observation:
         """Thesis 3.2.3: skin blobs, the fixed skin model."""
@@ -217,8 +220,8 @@ class Segmenter:
         obs.timing = clock.seconds
         return obs
 
-    def _observe_depth(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m, isolation: str
-                       ) -> Observation:
+    def _observe_depth(self, frame: Frame, intrinsics: Intrinsics, previous_centre_m, isolation: str,
+                       previous_curl: float | None = None) -> Observation:
         """Depth-first: the hand candidate, refined by adapted skin when ``isolation`` is 'depth+skin'."""
         cfg = self.cfg
         clock = StageTimer(("preprocess", "skin", "isolate"))
@@ -227,8 +230,9 @@ class Segmenter:
         depth = frame.depth
         h, w = depth.shape
         with clock("isolate"):
+            join = previous_curl is not None and previous_curl < self.candidate_cfg.merge_max_curl
             cand = hand_candidate(depth, intrinsics, self.candidate_cfg, (cfg.depth_min_m, cfg.depth_max_m),
-                                  previous_centre_m)
+                                  previous_centre_m, join=join)
         # skin matters only around the candidate: filtered and classified in its box (the skin-blob
         # fallback, without a candidate, looks at the whole frame)
         box = _box_around(cand.mask, self._dilate_radius + SKIN_BOX_PAD_PX) if cand.found else None

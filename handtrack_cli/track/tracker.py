@@ -420,7 +420,8 @@ class Tracker:
         t_start = time.perf_counter()
         self.evaluator.clock.reset()
         prev_kp = self._previous_keypoints()
-        obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp))
+        obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp),
+                                     None if self.previous is None else float(finger_curl(self.previous)))
         timing = {"load": load_s, **obs.timing}
         self.last_observation = self.last_sighting = None
         if not obs.hand_found:
