@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from handtrack_cli.bench import benchmark_kinematics
 from handtrack_cli.cli import main
-from handtrack_cli.config import Config
+from handtrack_cli.config import Config, HandConfig
 from handtrack_cli.errors import FormatError, HandtrackError
 from handtrack_cli.model import (
     CYLINDER,
@@ -212,6 +212,14 @@ def test_finger_curl_is_zero_open_and_near_one_for_a_fist():
     """finger_curl: 0 for the open palm, above 0.9 for the fist, between for the point (index extended)."""
     curl = finger_curl(np.stack([named_pose(n) for n in ("open-palm", "point", "fist")]))
     assert curl.shape == (3,) and curl[0] == 0.0 and 0.6 < curl[1] < curl[2] and curl[2] > 0.9
+
+
+def test_hand_length_is_wrist_to_middle_tip_of_the_open_hand_and_scales_with_it(model):
+    """hand_length_m: the open model's wrist-to-middle-tip distance (15-22 cm for the packaged hand), times hand_scale."""
+    tip = model.rest_keypoints_local()[12]
+    assert model.hand_length_m() == float(np.linalg.norm(tip)) and 0.15 < model.hand_length_m() < 0.22
+    big = HandModel.from_config(HandConfig(hand_scale=1.1))
+    assert np.isclose(big.hand_length_m(), 1.1 * model.hand_length_m())
 
 
 def test_finger_straightness_of_the_models_keypoints_is_one_open_and_low_for_a_fist(model):

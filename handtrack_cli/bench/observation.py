@@ -81,12 +81,11 @@ def mask_ious(session, truth: np.ndarray, cfg: Config, variant: str, start_cut: 
     from ..landmarks import LandmarkStage
     from ..model import HandModel
     from ..observe import Segmenter, SkinModel
-    from ..pose import MIDDLE_TIP
     from ..track.policies import cut_at_landmarks
 
     seg = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment, cfg.candidate, cfg.adapt)
     stage = LandmarkStage(cfg.landmarks, session.intrinsics) if start_cut and cfg.landmarks.enabled else None
-    hand_length = float(np.linalg.norm(HandModel.from_config(cfg.hand).rest_keypoints_local()[MIDDLE_TIP]))
+    hand_length = HandModel.from_config(cfg.hand).hand_length_m() if stage is not None else 0.0
     previous, out = None, []
     for i, frame in enumerate(session.frames()):
         if variant == "cast":

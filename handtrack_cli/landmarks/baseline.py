@@ -23,7 +23,6 @@ import numpy as np
 
 from ..config import Config
 from ..io import STATUS_BAD_FRAME, STATUS_NO_HAND, STATUS_TRACKED, BadFrame, Session
-from ..pose import MIDDLE_TIP
 from .stage import LandmarkStage
 
 
@@ -51,7 +50,7 @@ def landmark_baseline(session_dir: str | Path, cfg: Config | None = None, frames
     frames = range(len(s)) if frames is None else list(frames)
     segmenter = Segmenter(SkinModel.from_config(cfg.skin), cfg.segment)
     stage = LandmarkStage(cfg.landmarks, s.intrinsics)
-    hand_length = float(np.linalg.norm(HandModel.from_config(cfg.hand).rest_keypoints_local()[MIDDLE_TIP]))
+    hand_length = HandModel.from_config(cfg.hand).hand_length_m()
     idx, kps, status, presence, times = [], [], [], [], []
     for item in s.frames(frames):
         t0 = time.perf_counter()

@@ -73,7 +73,7 @@ import numpy as np
 import trimesh
 
 from ..errors import FormatError, HandtrackError
-from ..pose import DIP_PER_PIP, FINGERS, KEYPOINT_NAMES, N_POSE, POSE_LOWER, POSE_UPPER
+from ..pose import DIP_PER_PIP, FINGERS, KEYPOINT_NAMES, MIDDLE_TIP, N_POSE, POSE_LOWER, POSE_UPPER
 from ..rotations import (
     joint_pose_matrix,
     quaternion_to_matrix,
@@ -439,6 +439,10 @@ class HandModel:
         z = np.zeros(N_POSE)
         z[3] = 1.0
         return self.forward(z).keypoints[0]
+
+    def hand_length_m(self) -> float:
+        """Wrist to middle fingertip of the open model (the zero pose), metres: the hand's size."""
+        return float(np.linalg.norm(self.rest_keypoints_local()[MIDDLE_TIP]))
 
     def segment_lengths(self) -> dict[str, list[float]]:
         """Distances between consecutive keypoints of each finger, metres (from the wrist for

@@ -386,7 +386,8 @@ def _join_split_parts(chosen: dict, intrinsics, cfg, shape, offset) -> dict:
     """The chosen part of a split at the necks joined with the other parts of that split that touch it and
     are no wider than ``merge_width_ratio`` times it (the radius of the largest disc inside), each in turn,
     when the union, cut at the wrist again, is still hand-sized: the rest of the hand a neck cut off (a
-    fist touching a face, split at its thumb's crease); a face is wider than any part of a hand."""
+    hand pressed to a face, split across its palm); a face is wider than any part of a hand. The caller
+    asks for it only for an open hand (``hand_candidate``'s ``join``)."""
     split = chosen["split"]
     qy, qx, qz = split["pixels"]
     widest = cfg.merge_width_ratio * _radius_m(qy, qx, qz, intrinsics)

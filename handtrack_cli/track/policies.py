@@ -167,7 +167,7 @@ def cut_at_landmarks(obs: Observation, flm, intrinsics: Intrinsics, tc: Tracking
     forearm cut leaves it one (:func:`forearm_margin`): cut, it has nothing to hold the model to it."""
     if not tc.start_cut or flm is None or not flm.found or not np.isfinite(flm.points_m[[WRIST, MIDDLE_MCP]]).all():
         return obs
-    if not finger_straightness(flm.world_m) >= tc.start_cut_straightness:
+    if not finger_straightness(flm.world_m) >= tc.start_cut_straightness:  # (NaN landmarks: no cut either)
         return obs
     return cut_forearm(obs, flm.points_m, intrinsics, tc.start_cut_m)
 

@@ -49,7 +49,7 @@ from ..landmarks import FrameLandmarks, LandmarkStage, ScaleEstimate, landmark_e
 from ..model.hand import HandModel
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ..pose import FINGER_ANGLES, MIDDLE_TIP, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
+from ..pose import FINGER_ANGLES, N_KEYPOINTS, N_POSE, QUAT, finger_curl, named_pose, project_to_pose_space
 from ..render.depth import DepthRenderer
 from ..render.platforms import RenderError
 from ..threads import BlasThreads
@@ -302,10 +302,6 @@ class Tracker:
         scale_frames)."""
         return {"hand_model": json.dumps(self.model.to_dict()), "hand_estimate": json.dumps(self.hand_estimate)}
 
-    def _hand_length_m(self) -> float:
-        """Wrist to middle fingertip of the open model, metres (the hand's size for E_lm)."""
-        return float(np.linalg.norm(self.model.rest_keypoints_local()[MIDDLE_TIP]))
-
     def _learn_hand(self, flm: FrameLandmarks, frame_index: int) -> None:
         """Handedness from the first confident landmarks; the scale from the first scale_frames fits."""
         fits = {}  # side -> the scale-fitted IK of that side's model (the depth fits' vote)
@@ -437,7 +433,7 @@ class Tracker:
             # the crop: the previous pose's projected keypoints (stored in poses.h5, so a resumed run
             # crops as an uninterrupted one), else the blob
             hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
-            flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self._hand_length_m(), hint)
+            flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self.model.hand_length_m(), hint)
             if flm is not None and flm.found:
                 self._learn_hand(flm, frame.index)
                 if self.hand_changed:
