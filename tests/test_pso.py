@@ -271,6 +271,24 @@ def test_seeded_runs_are_reproducible_bit_for_bit():
     assert not np.array_equal(a.best, c.best)
 
 
+
+def test_an_initial_swarm_scored_by_the_caller_is_not_evaluated_again_and_gives_the_same_run():
+    pso = make_pso()
+    calls = []
+
+    def energy(positions):
+        calls.append(len(positions))
+        d = np.abs(positions - named_pose("fist")).sum(axis=1)
+        return d, d[:, None]
+
+    initial = random_poses(np.random.default_rng(3), 16)
+    plain = pso.run(initial, energy, np.random.default_rng(4))
+    calls.clear()
+    given = pso.run(initial, energy, np.random.default_rng(4), initial_scored=energy(initial))
+    assert calls == [16] * (1 + pso.cfg.generations)  # the caller's own evaluation, then the generations
+    for name in ("positions", "scores", "best_positions", "best", "best_detail"):
+        assert np.array_equal(getattr(plain, name), getattr(given, name)), name
+
 # --- swarm seeding of the next frame (3.5.2, appendix B) ----------------------------------------------
 
 def test_disturbance_amplitudes_are_those_of_appendix_b():

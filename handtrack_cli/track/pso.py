@@ -150,19 +150,20 @@ class PSO:
         return who
 
     def run(self, initial: np.ndarray, evaluate: Callable, rng: np.random.Generator,
-            generations: int | None = None) -> Swarm:
+            generations: int | None = None, initial_scored: tuple | None = None) -> Swarm:
         """Evaluate the initial swarm (P, 23), then ``generations`` updates; returns the final swarm.
 
         ``evaluate`` maps positions (P, 23) to scores (P,), or to a pair
         (scores (P,), details (P, ...)) whose best row ends in
         ``swarm.best_detail``. The best hypothesis over all generations is
-        ``swarm.best``.
+        ``swarm.best``. ``initial_scored``: what ``evaluate(initial)`` gives, when the caller has it
+        already (the initial swarm is then not evaluated again).
         """
         def scored(positions):
             out = evaluate(positions)
             return out if isinstance(out, tuple) else (out, None)
 
-        swarm = Swarm.start(initial, *scored(initial))
+        swarm = Swarm.start(initial, *(scored(initial) if initial_scored is None else initial_scored))
         for _ in range(self.cfg.generations if generations is None else generations):
             swarm.record(*scored(self.advance(swarm, rng)))
         return swarm

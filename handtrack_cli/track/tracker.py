@@ -507,18 +507,24 @@ class Tracker:
             status = STATUS_REINITIALISED
         else:
             initial = self._seed_swarm(self.previous, rng, predicted=self._predict())
-            if self.cfg.landmarks.track_fit and flm is not None and flm.liftable and len(initial) > 2:
-                # the landmarks' own answer joins the swarm, so a drifted fit can jump back in one frame, when
-                # the depth prefers it to the last pose (F without E_lm): confident but wrong landmarks (a
-                # ball read as the thumb) must not carry the swarm off the hand
-                fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
-                scores, _ = self._scorer(initial[0], obs)(np.vstack([initial[:1], fit[None]]))
-                if scores[1] < scores[0]:
-                    initial[-1] = fit
             if backward and len(initial) > 3:
                 initial[-2] = forward_pose
             generations = (self.cfg.tracking.backward_generations or None) if backward else None
-            swarm = self._optimise(initial, obs, rng, generations, flm=flm)
+            score_poses = self._scorer(initial[0], obs, flm)
+            scored = None
+            if self.cfg.landmarks.track_fit and flm is not None and flm.liftable and len(initial) > 2:
+                # the landmarks' own answer joins the swarm, so a drifted fit can jump back in one frame, when
+                # the depth prefers it to the last pose (F without E_lm): confident but wrong landmarks (a
+                # ball read as the thumb) must not carry the swarm off the hand. It is scored in the initial
+                # swarm's pass (tiles are independent: the same numbers as a pass of its own).
+                fit = project_to_pose_space(self.landmarks.tracking_pose(self.model, flm, self.previous), self.model)
+                scores, energies = score_poses(np.vstack([initial, fit[None]]))
+                depth = self.objective.score(energies)
+                if depth[-1] < depth[0]:
+                    initial[-1] = fit
+                    scores, energies = np.delete(scores, -2), np.delete(energies, -2, axis=0)
+                scored = (scores[:len(initial)], energies[:len(initial)])
+            swarm = self.pso.run(initial, score_poses, rng, generations, initial_scored=scored)
             if fit is not None and self.cfg.landmarks.finger_swap:
                 swarm = self._swap_fingers(swarm, fit, obs, flm)
             if self._lost(swarm, obs, flm):
