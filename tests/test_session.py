@@ -65,6 +65,30 @@ def test_a_single_bad_frame_is_listed_not_fatal(small_session, capsys):
     assert isinstance(frames[1], BadFrame) and not isinstance(frames[0], BadFrame)
 
 
+def test_a_depth_only_session_with_a_frame_missing_is_read_with_that_bad_frame(small_session, capsys):
+    import shutil
+    shutil.rmtree(small_session / "rgb")
+    _edit_meta(small_session, streams=["depth"])
+    (small_session / "depth" / "000001.png").unlink()
+    code, out, _ = run(["info", "--json", str(small_session)], capsys)
+    assert code == 0 and [b["index"] for b in json.loads(out)["bad_frames"]] == [1]
+
+
+def test_a_bad_first_frame_is_a_bad_frame_not_a_bad_session(small_session):
+    cv2.imwrite(str(small_session / "depth" / "000000.png"), np.zeros((10, 10), np.uint16))
+    frames = list(Session(small_session).frames())
+    assert isinstance(frames[0], BadFrame) and not isinstance(frames[1], BadFrame)
+
+
+def test_a_png_cut_short_is_a_bad_frame_without_libpngs_own_error_line(small_session, capfd):
+    path = small_session / "depth" / "000001.png"
+    depth = np.random.default_rng(0).integers(400, 900, (480, 640)).astype(np.uint16)  # libpng's size
+    data = cv2.imencode(".png", depth)[1].tobytes()
+    path.write_bytes(data[: len(data) // 2])
+    assert main(["info", str(small_session)]) == 0
+    assert "libpng" not in capfd.readouterr().err
+
+
 def _edit_meta(path, **changes):
     meta = json.loads((path / "session.json").read_text())
     meta.update(changes)
@@ -93,7 +117,7 @@ def _break(case, path):
     if case == "rgb/depth size mismatch":
         for i in range(3):
             cv2.imwrite(str(path / "depth" / f"{i:06d}.png"), np.zeros((10, 10), np.uint16))
-        return "rgb/000000.png"
+        return "depth/000000.png"
     if case == "8-bit depth":
         for i in range(3):
             cv2.imwrite(str(path / "depth" / f"{i:06d}.png"), np.zeros((48, 64), np.uint8))

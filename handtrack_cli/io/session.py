@@ -166,10 +166,16 @@ def _frame_indices(folder: Path) -> set[int]:
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".pnm", ".webp")
 
 
+#: The first bytes of every PNG file, and the chunk type that ends one.
+PNG_SIGNATURE, PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND"
+
+
 def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | None:
     """An image file decoded by OpenCV (BGR order, as stored), or None when missing or unreadable.
 
-    cv2.imread prints warnings for corrupt files; the bytes are read here and decoded.
+    cv2.imread prints warnings for corrupt files; the bytes are read here and decoded. A PNG without
+    its end chunk (a file cut short: an interrupted copy) is unreadable without being decoded, since
+    libpng would print its own error line.
     """
     try:
         data = np.fromfile(path, dtype=np.uint8)
@@ -177,14 +183,22 @@ def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | No
         return None
     if data.size == 0:
         return None
+    head = data[:8].tobytes()
+    if head == PNG_SIGNATURE[:len(head)] and PNG_END not in data[-64:].tobytes():
+        return None
     return cv2.imdecode(data, flags)
+
+
+#: Frames whose files decode that :class:`Session` checks at most for the session's size and bit depth.
+PROBE_FRAMES = 5
 
 
 class Session:
     """A session directory opened for reading.
 
     ``Session(path)`` validates ``session.json``, the folders and the frame
-    count, and probes the first readable frame for size and bit depth. A
+    count, and probes the first readable frames for size and bit depth (one of
+    them must pass: a bad frame is read as one, :class:`BadFrame`). A
     depth-only session (``streams = ["depth"]``) has no ``rgb/``; its frames'
     ``rgb`` is None.
     """
@@ -205,44 +219,61 @@ class Session:
             if beyond:
                 raise SessionError(f"{len(beyond)} frames beyond frame_count {n} "
                                    f"(first: {beyond[0]:06d}.png)", folder)
-        if self.depth_only:
-            if n and len(found["depth"]) != n:
-                raise SessionError(f"frame_count is {n} but depth/ holds {len(found['depth'])} frames",
-                                   self.path / "session.json")
-            self._probe(sorted(found["depth"]))
-            return
-        if n and len(found["rgb"]) != n and len(found["depth"]) != n:
-            raise SessionError(f"frame_count is {n} but rgb/ holds {len(found['rgb'])} and "
-                               f"depth/ {len(found['depth'])} frames", self.path / "session.json")
-        self._probe(sorted(found["rgb"] & found["depth"]))
+        # a frame missing from a stream is a bad frame (formats.md); frame_count beyond the last frame of
+        # every stream is session.json's mistake
+        if n and all(n - 1 not in found[sub] for sub in self.info.streams):
+            held = " and ".join(f"{sub}/ {len(found[sub])}" for sub in self.info.streams)
+            raise SessionError(f"frame_count is {n} but no stream holds frame {n - 1:06d}.png "
+                               f"({held} frames)", self.path / "session.json")
+        self._probe(sorted(found["depth"]) if self.depth_only else sorted(found["rgb"] & found["depth"]))
 
     # -- validation ---------------------------------------------------------
     def _probe(self, indices: list[int]) -> None:
-        """Check size and bit depth on the first frame whose two files decode."""
-        first_bad = None
+        """Check size and bit depth on the frames' files: the session is fine when one of the first
+        :data:`PROBE_FRAMES` frames that decode passes (a bad frame 0 is a bad frame, not a bad session);
+        else the first one's problem is the error."""
+        problem, first_bad, tried = None, None, 0
         for i in indices:
             rgb_p, dep_p = self.rgb_path(i), self.depth_path(i)
             dep = read_image(dep_p)
-            rgb = np.zeros(dep.shape[:2] + (3,), np.uint8) if self.depth_only and dep is not None \
-                else read_image(rgb_p)
-            if rgb is None or dep is None:
-                first_bad = first_bad or (rgb_p if rgb is None else dep_p)
+            rgb = None if self.depth_only or dep is None else read_image(rgb_p)
+            if dep is None or (rgb is None and not self.depth_only):
+                first_bad = first_bad or (dep_p if dep is None else rgb_p)
                 continue
-            if dep.dtype != np.uint16:
-                raise SessionError(f"depth must be 16-bit (mm), got {dep.dtype.itemsize * 8}-bit", dep_p)
-            if dep.ndim != 2:
-                raise SessionError(f"depth must be single-channel, got {dep.shape[2]} channels", dep_p)
-            if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-                raise SessionError(f"rgb must be 8-bit 3-channel, got {rgb.dtype} {rgb.shape}", rgb_p)
-            if rgb.shape[:2] != dep.shape:
-                raise SessionError(f"rgb is {rgb.shape[1]}x{rgb.shape[0]} but depth {dep_p.name} is "
-                                   f"{dep.shape[1]}x{dep.shape[0]}", rgb_p)
-            if dep.shape != (self.info.height, self.info.width):
-                raise SessionError(f"frame size {dep.shape[1]}x{dep.shape[0]} differs from session.json's "
-                                   f"{self.info.width}x{self.info.height}", dep_p)
-            return
+            found = self._frame_problem(rgb, dep, rgb_p, dep_p)
+            if found is None:
+                return
+            problem, tried = problem or found, tried + 1
+            if tried >= PROBE_FRAMES:
+                break
+        if problem is not None:
+            raise SessionError(*problem)
         if first_bad is not None:
             raise SessionError("unreadable PNG (no frame of the session decodes)", first_bad)
+
+    def _frame_problem(self, rgb: np.ndarray | None, dep: np.ndarray, rgb_p: Path, dep_p: Path
+                       ) -> tuple[str, Path] | None:
+        """What is wrong with one frame's decoded files (``rgb`` None: depth-only), as (message, file), or None."""
+        size = (self.info.height, self.info.width)
+        if dep.dtype != np.uint16:
+            return f"depth must be 16-bit (mm), got {dep.dtype.itemsize * 8}-bit", dep_p
+        if dep.ndim != 2:
+            return f"depth must be single-channel, got {dep.shape[2]} channels", dep_p
+        if rgb is not None:
+            if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+                return f"rgb must be 8-bit 3-channel, got {rgb.dtype} {rgb.shape}", rgb_p
+            if rgb.shape[:2] != dep.shape:
+                def wxh(shape):
+                    return f"{shape[1]}x{shape[0]}"
+                if rgb.shape[:2] == size:  # the depth is the odd one
+                    return f"depth is {wxh(dep.shape)} but rgb {rgb_p.name} and session.json are {wxh(size)}", dep_p
+                if dep.shape == size:
+                    return f"rgb is {wxh(rgb.shape)} but depth {dep_p.name} and session.json are {wxh(size)}", rgb_p
+                return f"rgb is {wxh(rgb.shape)} but depth {dep_p.name} is {wxh(dep.shape)}", rgb_p
+        if dep.shape != size:
+            return (f"frame size {dep.shape[1]}x{dep.shape[0]} differs from session.json's "
+                    f"{self.info.width}x{self.info.height}", dep_p)
+        return None
 
     # -- access -------------------------------------------------------------
     def __len__(self) -> int:
