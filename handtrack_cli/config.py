@@ -493,6 +493,7 @@ def _validate(cfg: Config) -> Config:
         (0 < cfg.render.z_near_m < cfg.render.z_far_m, "render.z_near_m", "must satisfy 0 < z_near < z_far"),
         (cfg.objective.tau_m1_mm > 0 and cfg.objective.tau_m2_mm > 0, "objective.tau_m1_mm", "thresholds must be > 0"),
         (cfg.objective.epsilon1 > 0, "objective.epsilon1", "must be > 0"),
+        (cfg.pso.seed >= 0, "pso.seed", "must be >= 0"),
         (cfg.pso.particles >= 2, "pso.particles", "must be >= 2"),
         (cfg.pso.generations >= 1, "pso.generations", "must be >= 1"),
         (cfg.pso.c1 + cfg.pso.c2 > 4, "pso.c1", "constriction needs c1 + c2 > 4 (eq. 2.9)"),

@@ -134,3 +134,12 @@ def test_not_a_number_and_frame_count_mismatch(tmp_path, capsys):
     labels.write_text("\n".join(lines) + "\n")
     assert _import(ddir, labels, tmp_path / "s2", "icvl") == 2
     _one_line(capsys, str(labels), "line 4", "'x1.5' is not a number")
+
+
+def test_fewer_unnamed_labels_lines_than_images_is_a_one_line_error(tmp_path, capsys):
+    """Lines without image names pair with the images in order, so a labels file one line short is refused."""
+    ddir, labels, _, _ = _fixture(tmp_path, "msra")
+    lines = labels.read_text().splitlines()
+    labels.write_text("\n".join(lines[:-1]) + "\n")
+    assert _import(ddir, labels, tmp_path / "s", "msra") == 2
+    _one_line(capsys, str(labels), "2 labelled frames but", "holds 3 images", "the counts must agree")

@@ -89,6 +89,34 @@ def test_resume_refuses_another_session(tmp_path):
         PosesWriter(p, STAGES, {**ATTRS, "session": "other"}, resume=True)
 
 
+def test_resume_takes_another_spelling_of_the_same_session_folder(tmp_path, monkeypatch):
+    (tmp_path / "s60").mkdir()
+    monkeypatch.chdir(tmp_path)
+    p = tmp_path / "poses.h5"
+    with PosesWriter(p, STAGES, {**ATTRS, "session": "s60"}) as w:
+        w.append(row(0))
+    for spelling in ("./s60/", str(tmp_path / "s60")):
+        with PosesWriter(p, STAGES, {**ATTRS, "session": spelling}, resume=True) as w:
+            assert w.done == {0}
+
+
+def test_a_writer_killed_before_its_first_row_leaves_a_file_resume_opens(tmp_path):
+    import subprocess
+    import sys
+    p = tmp_path / "poses.h5"
+    code = ("import os; from handtrack_cli.io import PosesWriter; "
+            f"w = PosesWriter({str(p)!r}, {STAGES!r}, {ATTRS!r}); os._exit(9)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 9
+    with PosesWriter(p, STAGES, ATTRS, resume=True) as w:
+        assert w.done == set()
+
+
+def test_a_folder_given_as_an_hdf5_file_is_a_one_line_error(tmp_path):
+    with pytest.raises(FormatError, match="is a folder") as e:
+        read_poses(tmp_path)
+    assert "\n" not in str(e.value)
+
+
 def test_landmark_datasets_round_trip_and_resume(tmp_path):
     """landmarks/uv and landmarks/presence hold each row's landmarks (NaN where none), pass the contract and
     are carried on by a resumed writer."""

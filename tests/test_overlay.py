@@ -223,7 +223,8 @@ def test_overlay_on_egl_with_both_renderers(run, tmp_path):
 
 
 def test_overlay_shows_the_frames_with_a_row(tmp_path):
-    """A 12-row poses.h5 of a 20-frame session gives a 12-frame video; --all-frames gives 20, --start/--end select."""
+    """A 12-row poses.h5 of a 20-frame session gives a 12-frame video; --all-frames gives 20, --start/--end select
+    (an --end beyond the session is clipped, as track clips it)."""
     model = HandModel.load()
     session = write_session(tmp_path / "session", frames=20, width=64, height=48)
     rows = [1, 2, 3, 5, 7, 8, 10, 11, 13, 16, 18, 19]
@@ -235,7 +236,7 @@ def test_overlay_shows_the_frames_with_a_row(tmp_path):
             pw.append(PoseRow(i, pose.astype(np.float32), kp, 0.1, np.zeros(3, np.float32), 0, {"total": 0.1}))
     s, p = str(session), str(tmp_path / "poses.h5")
     for extra, frames in (([], 12), (["--all-frames"], 20), (["--start", "4", "--end", "12"], 5),
-                          (["--start", "4", "--end", "12", "--all-frames"], 8)):
+                          (["--start", "4", "--end", "12", "--all-frames"], 8), (["--start", "15", "--end", "99"], 3)):
         out = tmp_path / "o.mp4"
         assert main(["-q", "render-overlay", s, p, "-o", str(out), *extra]) == 0, extra
         assert len(decode(out)[1]) == frames, extra
@@ -299,7 +300,8 @@ def test_overlay_errors_are_one_line(run, tmp_path, capsys):
     bad.write_bytes(b"\x89HDF\r\n garbage")
     cases = [
         ([s, p, "-o", str(tmp_path / "o.mp4"), "--swarm"], "no swarm/hypotheses"),
-        ([s, p, "-o", str(tmp_path / "o.mp4"), "--start", "2", "--end", "9"], "frame range 2..9"),
+        ([s, p, "-o", str(tmp_path / "o.mp4"), "--start", "9"], "--start 9 is beyond the last frame"),
+        ([s, p, "-o", str(tmp_path / "o.mp4"), "--start", "2", "--end", "1"], "--start 2 is not before --end 1"),
         ([s, p, "-o", str(tmp_path / "o.mp4"), "--fps", "0"], "--fps must be > 0"),
         ([str(tmp_path / "nowhere"), p, "-o", str(tmp_path / "o.mp4")], "no such session directory"),
         ([s, str(bad), "-o", str(tmp_path / "o.mp4")], "bad.h5: not a readable HDF5 file"),

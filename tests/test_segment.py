@@ -168,6 +168,8 @@ def test_segment_command_writes_what_observe_returns(tmp_path, capsys):
     assert main(["segment", str(session), "-o", str(out), "--end", "4"]) == 0
     err = capsys.readouterr().err
     assert "bad frame      2" in err
+    assert main(["segment", str(session), "-o", str(tmp_path / "none"), "--start", "3", "--end", "1"]) == 2
+    assert "--start 3 is not before --end 1" in capsys.readouterr().err
     s = Session(session)
     seg = Segmenter(MODEL, SegmentConfig())
     previous = None

@@ -342,6 +342,24 @@ def test_an_output_in_a_missing_directory_is_a_user_error(session, tmp_path, cap
     one_line_error(capsys, "no such directory", str(tmp_path / "missing"))
 
 
+def test_an_empty_frame_range_is_a_user_error_that_writes_nothing(session, tmp_path, capsys):
+    out = tmp_path / "p.h5"
+    assert main(["track", str(session), "-o", str(out), "--start", "4", "--end", "2"]) == 2
+    one_line_error(capsys, str(session), "no frame selected", "--start 4 is not before --end 2")
+    assert main(["track", str(session), "-o", str(out), "--start", "100"]) == 2
+    one_line_error(capsys, "--start 100 is beyond the last frame")
+    assert not out.exists()
+
+
+def test_a_negative_seed_is_a_user_error(session, tmp_path, capsys):
+    assert main(["track", str(session), "-o", str(tmp_path / "p.h5"), "--seed", "-5"]) == 2
+    assert "Invalid value for '--seed'" in capsys.readouterr().err  # click's usage error
+    toml = tmp_path / "c.toml"
+    toml.write_text("[pso]\nseed = -1\n")
+    assert main(["track", str(session), "-o", str(tmp_path / "p.h5"), "--config", str(toml)]) == 2
+    one_line_error(capsys, "pso.seed", "must be >= 0")
+
+
 def test_resume_needs_an_output_file(session, capsys):
     # under pytest stdout is not a terminal: without -o the file would go to stdout
     assert main(["track", str(session), "--workers", "1", "--resume"]) == 2

@@ -43,6 +43,7 @@ import numpy as np
 from ..camera import Intrinsics, Roi
 from ..config import Config, from_dict
 from ..errors import ConfigError, FormatError, HandtrackError
+from ..io.frames import select_frames
 from ..io.poses import STATUS_NAMES, Poses
 from ..io.session import BadFrame, Frame, Session
 
@@ -513,9 +514,8 @@ def render_overlay(session: Session, poses: Poses, poses_path: Path, output: Pat
     """
 
     n = len(session)
-    end = n if end is None else end
-    if not 0 <= start < end <= n:
-        raise HandtrackError(f"frame range {start}..{end} is not inside the session's 0..{n} (end exclusive)")
+    frames = select_frames(n, start, end, path=session.path)  # (an --end beyond the session is clipped)
+    start, end = frames.start, frames.stop
     fps = session.info.fps if fps is None else fps
     if not (math.isfinite(fps) and fps > 0):
         raise HandtrackError(f"--fps must be > 0, got {fps}")

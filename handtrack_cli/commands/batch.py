@@ -35,7 +35,7 @@ from ._common import build_config, config_option, echo, quiet, search_options, s
 @config_option
 @click.option("--skin", "skin_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Skin model JSON (default: the packaged table B.1 c model); workers read it from the same path.")
-@click.option("--seed", type=int, help="Random seed (pso.seed).")
+@click.option("--seed", type=click.IntRange(min=0), help="Random seed (pso.seed).")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), help="OpenGL backend (render.backend).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Render processes per task (tracking.workers); the batch's parallelism is its jobs.")

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..analysis.overlay import depth_image
 from ..config import ISOLATIONS
-from ..errors import HandtrackError
+from ..io.frames import select_frames
 from ..io.session import BadFrame, Frame, Session
 from ..landmarks import network_picture
 from ..observe.segment import Observation, Segmenter
@@ -114,9 +114,8 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
     s = Session(session)
     if cfg.segment.isolation == "skin":
         s.require_colour("segment.isolation = 'skin' (skin classes)")
-    end = len(s) if end is None else min(end, len(s))
-    if start >= max(end, 1) and len(s):
-        raise HandtrackError(f"--start {start} is beyond the last frame {len(s) - 1}", s.path)
+    frames = select_frames(len(s), start, end, path=s.path)
+    start, end = frames.start, frames.stop
     seg = Segmenter.from_config(cfg, SkinModel.from_config(cfg.skin))
     for sub in ("skin", "mask", "depth"):
         (output / sub).mkdir(parents=True, exist_ok=True)

@@ -98,7 +98,7 @@ def _echo_evaluation(ev: dict) -> None:
 @click.option("--holdout", type=float, default=0.0, show_default=True,
               help="Fraction of the images (UCI: rows) held out for evaluation (seeded split).")
 @click.option("--test", "tests", multiple=True, metavar="DATASET", help="Evaluate on this data set (repeatable).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the --holdout split.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the --holdout split.")
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path),
               help="PNG of the UV histogram with the strong and weak ellipses.")
 @threshold_options

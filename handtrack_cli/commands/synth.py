@@ -20,7 +20,7 @@ def _size(ctx, param, value: str) -> tuple[int, int]:
               help="wave, fist, rotate (palm to edge-on and back), pinch, count (fingers one by one), "
                    "static (for jitter) or random (smooth random walk in the pose space).")
 @click.option("--frames", type=click.IntRange(min=1), required=True, help="Number of frames.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the random motion and the noise.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the random motion and the noise.")
 @click.option("--hand-scale", type=click.FloatRange(0.5, 1.6), default=None,
               help="Global scale of the hand (default: the configuration's hand.hand_scale, 1).")
 @click.option("--left", is_flag=True, help="A left hand (the mirror image; the person stands on the other side).")

@@ -33,7 +33,8 @@ from ._common import build_config, config_option, echo, progress, search_options
 @config_option
 @click.option("--skin", "skin_path", type=click.Path(dir_okay=False, path_type=Path),
               help="Skin model JSON (default: the packaged table B.1 c model).")
-@click.option("--seed", type=int, help="Random seed (pso.seed); runs with the same seed and --workers are reproducible bit for bit.")
+@click.option("--seed", type=click.IntRange(min=0),
+              help="Random seed (pso.seed); runs with the same seed and --workers are reproducible bit for bit.")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), help="OpenGL backend (render.backend).")
 @click.option("--workers", type=int, help="Render processes (tracking.workers; default 1: llvmpipe already uses both cores).")
 @click.option("--hand-scale", "hand_scale", metavar="auto|SCALE",
@@ -79,7 +80,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
     s = Session(session)
     if cfg.segment.isolation == "skin":
         s.require_colour("segment.isolation = 'skin' (skin blobs)")
-    frames = select_frames(len(s), start, end, step)
+    frames = select_frames(len(s), start, end, step, s.path)
     skin_model = SkinModel.from_config(cfg.skin)
 
     to_stdout = output is None and not sys.stdout.isatty()

@@ -7,16 +7,21 @@ import re
 from ..errors import HandtrackError
 
 
-def select_frames(count: int, start: int = 0, end: int | None = None, step: int = 1) -> range:
+def select_frames(count: int, start: int = 0, end: int | None = None, step: int = 1, path=None) -> range:
     """The frames ``start, start + step, ... < end`` of a session of ``count`` frames (``end`` None: all).
 
     ``end`` beyond the session is clipped to ``count``; a negative ``start``
-    or ``end`` or a ``step`` below 1 is a one-line error.
+    or ``end``, a ``step`` below 1, or no frame selected from a session that has some is a one-line error
+    (naming ``path``, the session, when given).
     """
     if start < 0 or step < 1 or (end is not None and end < 0):
-        raise HandtrackError(f"--start and --end must be >= 0 and --step >= 1 (got {start}, {end}, {step})")
-    end = count if end is None else min(end, count)
-    return range(start, end, step)
+        raise HandtrackError(f"--start and --end must be >= 0 and --step >= 1 (got {start}, {end}, {step})", path)
+    clipped = count if end is None else min(end, count)
+    if count and start >= clipped:
+        why = f"is not before --end {end}" if end is not None and end <= start else \
+            f"is beyond the last frame {count - 1}"
+        raise HandtrackError(f"no frame selected: --start {start} {why}", path)
+    return range(start, clipped, step)
 
 
 def parse_frame_range(text: str | None, count: int) -> range:

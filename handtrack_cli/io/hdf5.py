@@ -16,11 +16,13 @@ def _str(value) -> str:
 def _open_h5(path: Path) -> h5py.File:
     if not path.exists():
         raise FormatError("no such file", path)
+    if path.is_dir():
+        raise FormatError("is a folder, not an HDF5 file", path)
     try:
         return h5py.File(path, "r", locking=False)
     except OSError as e:
-        raise FormatError(f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).split(';')[0]})",
-                          path) from None
+        why = " ".join(str(e).split(";")[0].split())  # h5py's message may span lines
+        raise FormatError(f"not a readable HDF5 file ({e.__class__.__name__}: {why})", path) from None
 
 
 def _check_names(f: h5py.File, path: Path, key: str, want: tuple[str, ...]) -> None:

@@ -11,6 +11,7 @@ the last row. Files are opened without HDF5 file locking so that
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -76,6 +77,17 @@ class PoseRow:
     skin_uv_second_moment: np.ndarray | None = None  # (2, 2) its second moment
 
 
+def _same_session(written: str, given: str) -> bool:
+    """Whether two spellings of a session's path (as two runs were given them) name the same folder: the
+    same text, or the same existing folder from here (``s60``, ``./s60/``, ``/abs/s60``)."""
+    if written == given:
+        return True
+    try:
+        return os.path.samefile(written, given)
+    except OSError:
+        return False
+
+
 class PosesWriter:
     """Append-only writer of ``poses.h5`` with one flush per row.
 
@@ -133,6 +145,7 @@ class PosesWriter:
         f.attrs["created"] = utc_now()
         for key, value in attrs.items():
             f.attrs[key] = value
+        f.flush()  # a run killed before its first row leaves a file --resume can open
         self.file = f
         self.done: set[int] = set()
         self.last_frame: int | None = None
@@ -149,7 +162,7 @@ class PosesWriter:
             raise FormatError(f"cannot resume: no timing/{missing[0]} dataset (written by another version?)",
                               self.path)
         written = _str(f.attrs.get("session", ""))
-        if "session" in attrs and written != attrs["session"]:
+        if "session" in attrs and not _same_session(written, attrs["session"]):
             f.close()
             raise FormatError(f"cannot resume: written for session {written!r}, not {attrs['session']!r}",
                               self.path)

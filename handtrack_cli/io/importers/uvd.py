@@ -203,9 +203,10 @@ def import_uvd(depth_dir: str | Path, labels: str | Path, out: str | Path, layou
     if lab.names is not None:
         paths = [depth_dir / n if not Path(n).is_absolute() else Path(n) for n in lab.names]
     else:
-        if len(images) < len(lab.uvd):
-            raise FormatError(f"{len(lab.uvd)} labelled frames but {depth_dir} holds {len(images)} images", labels)
-        paths = images[:len(lab.uvd)]
+        if len(images) != len(lab.uvd):  # line j is image j: another count leaves the pairing unknown
+            raise FormatError(f"{len(lab.uvd)} labelled frames but {depth_dir} holds {len(images)} images (lines "
+                              "without image names pair with the images in order: the counts must agree)", labels)
+        paths = images
     selection = parse_frame_range(frames, len(paths))
     first = read_depth_units(paths[selection[0]])
     h, w = first.shape
