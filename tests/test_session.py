@@ -126,6 +126,12 @@ def _break(case, path):
         for i in range(3):
             (path / "rgb" / f"{i:06d}.png").write_bytes(b"\x89PNG garbage")
         return "rgb/000000.png"
+    if case == "device not a string":
+        _edit_meta(path, device=None)
+        return "session.json"
+    if case == "timestamps not finite":
+        _edit_meta(path, timestamps_s=[0.0, float("nan"), 0.2])
+        return "session.json"
     if case == "missing intrinsics":
         meta = json.loads((path / "session.json").read_text())
         del meta["intrinsics"]
@@ -136,7 +142,7 @@ def _break(case, path):
 
 BROKEN = ["no session.json", "not json", "unknown format", "unknown version", "frame count mismatch",
           "frames beyond frame_count", "rgb/depth size mismatch", "8-bit depth", "unreadable png",
-          "missing intrinsics"]
+          "missing intrinsics", "device not a string", "timestamps not finite"]
 
 
 @pytest.mark.parametrize("case", BROKEN)

@@ -147,8 +147,10 @@ def parse_session_json(path: Path) -> SessionInfo:
         if not isinstance(ts, list) or len(ts) != meta["frame_count"]:
             n = len(ts) if isinstance(ts, list) else "non-list"
             raise SessionError(f"{n} timestamps_s for {meta['frame_count']} frames", path)
-        if not all(isinstance(t, (int, float)) and not isinstance(t, bool) for t in ts):
-            raise SessionError("timestamps_s must be numbers", path)
+        if not all(isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) for t in ts):
+            raise SessionError("timestamps_s must be finite numbers", path)
+    if not isinstance(meta["device"], str):
+        raise SessionError(f"device must be a string, got {meta['device']!r}", path)
     known = set(REQUIRED_KEYS) | {"timestamps_s", "created", "notes", "streams"}
     return SessionInfo(
         frame_count=meta["frame_count"], width=meta["width"], height=meta["height"], fps=fps,
