@@ -179,6 +179,13 @@ def test_report_of_an_empty_run(tmp_path):
     assert json.loads(read_poses(poses).attrs["config"])
 
 
+def test_a_run_whose_session_is_gone_gets_its_report_and_a_one_line_warning(tmp_path, capsys):
+    poses = write_poses(tmp_path / "gone.h5", np.zeros(0, dtype=int), np.zeros((0, 21, 3)), [])
+    assert main(["report", str(poses), "-o", str(tmp_path / "gone.html")]) == 0
+    err = capsys.readouterr().err.strip()
+    assert "no pictures in the report" in err and len(err.splitlines()) == 1, err
+
+
 # -- pictures of a real rendered session ----------------------------------------------------------------------------
 
 W, H = 160, 120

@@ -111,6 +111,8 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
         truth = read_ground_truth(truth_path)
         evaluation = evaluate_files(poses, truth)
     opened, note = open_session(session_path)
+    if opened is None and (filmstrip > 0 or worst > 0):
+        log.warning("%s: no pictures in the report: %s", poses_path, note)
     pictures = run_pictures(poses, poses_path, opened, note, truth, filmstrip, worst, backend)
     page = build_report(poses, "handtrack report", evaluation, None if truth_path is None else str(truth_path),
                         truth, pictures, subtitle=str(poses_path),
