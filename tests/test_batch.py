@@ -251,6 +251,60 @@ def test_a_bad_scheduler_address_is_a_one_line_error_within_seconds(work, tmp_pa
     assert elapsed < 60, elapsed  # the connection timeout is 5 s; a bound, not a speed assert
 
 
+def test_an_address_that_answers_but_is_no_dask_scheduler_is_a_one_line_error_within_seconds(work, tmp_path):
+    """A server that accepts the connection and never speaks (a dashboard port, another service): one line, exit 2."""
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen()
+    held = []
+    threading.Thread(target=lambda: held.append(server.accept()), daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    try:
+        t0 = time.monotonic()
+        r = subprocess.run([sys.executable, "-m", "handtrack_cli.cli", "batch", str(work / "fist"), "-o",
+                            str(tmp_path / "out"), "--scheduler", address], cwd=REPO, capture_output=True, text=True,
+                           timeout=BOUND_S)
+        elapsed = time.monotonic() - t0
+    finally:
+        server.close()
+    err = r.stderr.strip()
+    assert r.returncode == 2 and err.startswith("handtrack: error: ") and "\n" not in err, err
+    assert address in err and "handshake" in err
+    assert elapsed < 60, elapsed  # a bound, not a speed assert
+
+
+def test_rows_another_configuration_wrote_are_refused_not_deleted(work, tmp_path, capsys):
+    """A session's partial file from another configuration (its batch.json gone) fails with one line and stays."""
+    out = tmp_path / "out"
+    out.mkdir()
+    part = out / "fist.h5.part"
+    assert main(["-q", "track", str(work / "fist"), "-o", str(part), "--config", str(work / "small.toml"),
+                 "--workers", "1", "--end", "3", "--seed", "5"]) == 0
+    before = part.read_bytes()
+    capsys.readouterr()
+    assert batch(work / "fist", "-o", out, "--config", work / "small.toml", "-j", "1") == 2
+    err = capsys.readouterr().err
+    assert "1 of 1 sessions failed" in err, err
+    entry = load_manifest(out).sessions[0]
+    assert entry.state == "failed" and "another configuration" in entry.error and "pso.seed" in entry.error
+    assert part.read_bytes() == before
+
+
+def test_an_output_of_another_session_is_not_taken_as_finished(work, reference, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    done = tmp_path / "wave.h5"
+    assert main(["-q", "track", str(work / "wave"), "-o", str(done), "--config", str(work / "small.toml"),
+                 "--workers", "1"]) == 0
+    shutil.copy(done, out / "fist.h5")  # wave's rows where fist's result goes
+    capsys.readouterr()
+    assert batch(work / "fist", "-o", out, "--config", work / "small.toml", "-j", "1") == 2
+    err = capsys.readouterr().err.strip()
+    assert "fist.h5: already exists, written for session" in err and "\n" not in err, err
+
+
 def test_a_tls_scheduler_is_used_with_the_certificates_given(work, reference, tmp_path, capsys):
     """A scheduler and worker speaking only TLS: the batch runs with --tls-* flags, and without them is a
     one-line error."""
@@ -351,3 +405,18 @@ def test_ctrl_c_keeps_the_manifest_current_and_a_rerun_finishes_identically(work
     assert same_rows(read_poses(out / "longest.h5"), longest)
     assert same_rows(read_poses(out / "fist.h5"), reference["fist"])
     assert not list(out.glob("*.part")) and not list(out.glob("*.lock"))
+
+
+def test_batch_has_tracks_hand_options_and_a_number_holds_the_scale_as_in_track(capsys):
+    from handtrack_cli.commands._common import hand_overrides
+    from handtrack_cli.config import ConfigError
+
+    assert main(["batch", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert all(option in text for option in ("--hand-scale", "--hand ", "--left", "--landmarks"))
+    held = hand_overrides("0.9", None, None, "off")
+    assert held["hand.hand_scale"] == 0.9 and held["hand.estimate_scale"] is False
+    assert held["landmarks.enabled"] is False
+    assert hand_overrides("auto", None, True, None)["hand.estimate_scale"] is True
+    with pytest.raises(ConfigError, match="contradicts"):
+        hand_overrides(None, "right", True, None)

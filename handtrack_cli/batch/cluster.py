@@ -31,6 +31,8 @@ from ..errors import HandtrackError
 from .execution import TaskResult, run_task
 from .planning import Task
 
+log = logging.getLogger("handtrack")
+
 CONNECT_TIMEOUT_S = 5.0
 TASK_RETRIES = 1
 POLL_S = 0.5
@@ -90,11 +92,20 @@ def _loop_running() -> bool:
 
 
 async def _probe(address: str, security, timeout_s: float) -> None:
-    """Connect to ``address`` (Dask's handshake included) and close again; raises what connecting raises."""
+    """Connect to ``address`` (Dask's handshake included) and close again, within ``timeout_s`` in all (a
+    server that answers but is no Dask scheduler, a dashboard port, never finishes the handshake); raises what
+    connecting raises, or TimeoutError."""
     from distributed.comm import connect
 
-    comm = await connect(address, timeout=timeout_s, **(security.get_connection_args("client") if security else {}))
-    await comm.close()
+    async def handshake():
+        comm = await connect(address, timeout=timeout_s,
+                             **(security.get_connection_args("client") if security else {}))
+        await comm.close()
+
+    try:
+        await asyncio.wait_for(handshake(), timeout_s)
+    except asyncio.TimeoutError:
+        raise TimeoutError("no Dask handshake (is it a Dask scheduler's address?)") from None
 
 
 @contextmanager
@@ -119,7 +130,11 @@ def dask_client(jobs: int, scheduler: str | None = None, tls: TlsFiles = TlsFile
         except Exception as e:  # OSError, TimeoutError, TLS errors: all one line
             raise SchedulerError(f"cannot connect to the Dask scheduler at {scheduler} within {timeout_s:g} s "
                                  f"({_first_line(e)})") from None
-        description = f"Dask scheduler {scheduler} ({len(client.scheduler_info().get('workers', {}))} workers)"
+        workers = len(client.scheduler_info().get("workers", {}))
+        if workers == 0:
+            log.warning("the Dask scheduler at %s has no workers yet: the batch waits until `dask worker` "
+                        "processes join it", scheduler)
+        description = f"Dask scheduler {scheduler} ({workers} workers)"
     else:
         # render processes inside a task need non-daemonic worker processes
         # The worker processes ignore SIGINT (inherited while they start): Ctrl-C in the terminal reaches
@@ -151,7 +166,7 @@ class DaskExecutor:
 
     def __init__(self, client, description: str):
         self.client, self.description = client, description
-        self._futures = []
+        self._by_key: dict = {}
 
     def run(self, tasks: list[Task], on_row=None):
         from distributed import Event
@@ -165,7 +180,6 @@ class DaskExecutor:
                                    retries=TASK_RETRIES)
             futures[f.key] = (f, t)
             f.add_done_callback(lambda f: finished.put(f.key))  # called in the client's event loop thread
-        self._futures = [f for f, _ in futures.values()]
         left = len(futures)
         while left:
             try:
@@ -174,9 +188,13 @@ class DaskExecutor:
                 yield None
                 continue
             left -= 1
-            f, task = futures[key]
+            # a finished task's future is let go once read: the scheduler forgets its result, so a worker lost
+            # later does not take the result with it and have the task run again
+            f, task = futures.pop(key)
             if f.status == "finished":
-                yield task, f.result()
+                result = f.result()
+                f.release()
+                yield task, result
             else:
                 exc = f.exception() if f.status == "error" else None
                 why = _first_line(exc) if exc is not None else f"the task was {f.status}"
@@ -187,24 +205,27 @@ class DaskExecutor:
     def stop(self, timeout_s: float = STOP_TIMEOUT_S):
         """Interrupted: running tasks stop at their next row; yields (task, result) of those that report
         within ``timeout_s``, then cancels everything."""
-        if not self._futures:
+        left = [f for f, _ in getattr(self, "_by_key", {}).values()]  # those not read yet
+        if not left:
             return
         try:
             self._stop.set()
             deadline = time.monotonic() + timeout_s
-            running = [f for f in self._futures if f.status == "pending"]
+            running = [f for f in left if f.status == "pending"]
             reported = 0
             while reported < len(running) and time.monotonic() < deadline:
                 try:
                     key = self._finished.get(timeout=max(0.01, deadline - time.monotonic()))
                 except queue.Empty:
                     break
+                if key not in self._by_key:
+                    continue
                 f, task = self._by_key[key]
                 reported += 1
                 if f.status == "finished":
                     yield task, f.result()
         finally:
-            self.client.cancel(self._futures, force=True)
+            self.client.cancel(left, force=True)
 
 
 class SerialExecutor:

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..config import Config, from_dict
 from ..errors import FormatError, HandtrackError
-from ..io import STATUS_NAMES, Poses, PosesWriter, Session, count_rows, read_poses
+from ..io import STATUS_NAMES, Poses, PosesWriter, Session, count_rows, read_poses, same_session
 from ..observe import SkinModel
 from ..track import STAGES, Tracker, plan_resume, track_session
 from .planning import Task
@@ -61,6 +61,18 @@ class TaskResult:
 def config_differences(cfg: Config, stored: dict) -> list[str]:
     """What differs between ``cfg`` and a stored configuration, hardware choices left out."""
     return cfg.differences(stored, ignore=HARDWARE_KEYS)
+
+
+def foreign_output(done: Poses, cfg: Config, session: str) -> str:
+    """Why a poses file the batch finds where a session's output goes is not that session's under ``cfg``
+    ("" when it is): another configuration (the first differences) or another session."""
+    diff = config_differences(cfg, json.loads(done.attrs.get("config", "{}")))
+    if diff:
+        return f"written with another configuration ({'; '.join(diff[:3])})"
+    written = str(done.attrs.get("session", ""))
+    if written and not same_session(written, session):
+        return f"written for session {written!r}, not {session!r}"
+    return ""
 
 
 def worker_config(cfg: Config, environ=os.environ) -> Config:
@@ -137,6 +149,9 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
         return TaskResult(count_rows(part) or 0, time.perf_counter() - t0, worker=worker_name(), stopped=True)
     if final.exists():  # finished by an earlier attempt whose report was lost
         done = read_poses(final)
+        why = foreign_output(done, from_dict(json.loads(task.config_json)), task.session)
+        if why:
+            raise HandtrackError(f"already exists, {why}; use another output folder", final)
         tracking_s, counts = summarise(done)
         return TaskResult(len(done), time.perf_counter() - t0, tracking_s, len(done), counts, worker_name())
     cfg = worker_config(from_dict(json.loads(task.config_json)))
@@ -150,9 +165,15 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
     if part.exists():
         try:
             done = read_poses(part)
-            stored = json.loads(done.attrs.get("config", "{}"))
-            if config_differences(cfg, stored) or done.attrs.get("session") != task.session:
-                raise FormatError("written for another configuration or session")
+        except (FormatError, OSError, KeyError, ValueError, RuntimeError):
+            done = None
+        # rows another configuration or session wrote are not thrown away (track --resume refuses them too)
+        why = "" if done is None else foreign_output(done, cfg, task.session)
+        if why:
+            raise HandtrackError(f"holds {len(done)} rows {why}; remove it to track the task afresh", part)
+        try:
+            if done is None:
+                raise FormatError("unreadable")
             plan = plan_resume(done)  # rows a backward pass changed: from its start again
             if plan.last_frame is not None:
                 frames = [i for i in frames if i > plan.last_frame]

@@ -10,7 +10,6 @@ interruption is raised, so it is always current.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,7 @@ from pathlib import Path
 from ..config import Config
 from ..errors import HandtrackError, Interrupted
 from ..io import Session, count_rows, read_poses, utc_now
-from .execution import TaskResult, config_differences, summarise
+from .execution import TaskResult, config_differences, foreign_output, summarise
 from .joining import join_chunks
 from .manifest import DONE, FAILED, PENDING, RUNNING, Manifest, SessionEntry, load_manifest
 from .planning import Task, assign_names, chunk_output, expand_sources, lock_path, plan_chunks
@@ -72,7 +71,7 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
         entries.append(entry)
         if (outdir / entry.output_name).exists():  # whole by construction (renamed when finished)
             if entry.state != DONE:  # e.g. finished by a worker after an interruption
-                _check_output(outdir / entry.output_name, cfg)
+                _check_output(outdir / entry.output_name, cfg, entry.session)
                 _finish_session(outdir, entry)
                 for c in entry.chunks:
                     c.state, c.error = DONE, ""
@@ -97,11 +96,10 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
     return m, entries
 
 
-def _check_output(path: Path, cfg: Config) -> None:
-    diff = config_differences(cfg, json.loads(read_poses(path).attrs.get("config", "{}")))
-    if diff:
-        raise HandtrackError(f"already exists, written with another configuration ({'; '.join(diff[:3])}); "
-                             "use another output folder", path)
+def _check_output(path: Path, cfg: Config, session: str) -> None:
+    why = foreign_output(read_poses(path), cfg, session)
+    if why:
+        raise HandtrackError(f"already exists, {why}; use another output folder", path)
 
 
 def _finish_session(outdir: Path, entry: SessionEntry) -> None:
@@ -124,8 +122,13 @@ def _finish_session(outdir: Path, entry: SessionEntry) -> None:
     poses = read_poses(output)
     entry.rows = len(poses)
     _, entry.status_counts = summarise(poses)
+    warnings = []
     if entry.status_counts.get("no hand", 0) == len(poses):
-        entry.warning = "no hand in any frame"
+        warnings.append("no hand in any frame")
+    if entry.status_counts.get("bad frame", 0):  # a missing or unreadable file (`handtrack info` lists them)
+        warnings.append(f"{entry.status_counts['bad frame']} bad frames (missing or unreadable files: "
+                        f"handtrack info {entry.session} lists them)")
+    entry.warning = "; ".join(warnings)
     entry.state = DONE
 
 

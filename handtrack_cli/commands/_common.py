@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from ..config import BUDGETS, Config, load_config
+from ..config import BUDGETS, Config, ConfigError, load_config
 
 
 def state() -> "object":
@@ -57,6 +57,45 @@ def parse_size(value: str, smallest: tuple[int, int], largest: tuple[int, int]) 
     if not (smallest[0] <= w <= largest[0] and smallest[1] <= h <= largest[1]):
         raise click.BadParameter(f"{w}x{h} is outside {smallest[0]}x{smallest[1]}..{largest[0]}x{largest[1]}")
     return w, h
+
+
+def hand_options(fn):
+    """``--hand-scale``, ``--hand``, ``--left``, ``--landmarks``: the options about the user's hand that ``track``
+    and ``batch`` share (read them with :func:`hand_overrides`)."""
+    options = [
+        click.option("--hand-scale", "hand_scale", metavar="auto|SCALE",
+                     help="Scale of the hand model to the user's hand: a number (hand.hand_scale, held), or auto "
+                          "(the default: estimated from the landmarks over the first frames, recorded in poses.h5)."),
+        click.option("--hand", "hand", type=click.Choice(["auto", "right", "left"]),
+                     help="Which hand: auto (the default: the landmark network's handedness), right or left."),
+        click.option("--left", is_flag=True, default=None, help="Track a left hand (same as --hand left)."),
+        click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
+                     help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
+                          "thesis's tracker as before this feature (bit for bit with its observation and meshes: "
+                          "segment.isolation = skin, adapt.enabled = false, render.raycast = false, "
+                          "tracking.forearm_cut_m = 0.005, tracking.backward_frames = 0)."),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn
+
+
+def hand_overrides(hand_scale: str | None, hand: str | None, left: bool | None, landmarks: str | None) -> dict:
+    """The configuration overrides of :func:`hand_options`' values (None: not given)."""
+    if left and hand not in (None, "left"):
+        raise ConfigError(f"--left contradicts --hand {hand}")
+    scale_value = estimate = None
+    if hand_scale is not None:
+        if hand_scale.strip().lower() == "auto":
+            estimate = True
+        else:
+            try:
+                scale_value, estimate = float(hand_scale), False
+            except ValueError:
+                raise ConfigError(f"--hand-scale must be 'auto' or a number, got {hand_scale!r}") from None
+    return {"hand.hand_scale": scale_value, "hand.estimate_scale": estimate,
+            "hand.handedness": "left" if left else hand,
+            "landmarks.enabled": None if landmarks is None else landmarks == "on"}
 
 
 def search_options(fn):

@@ -12,7 +12,7 @@ from tqdm import tqdm
 from ..batch import DaskExecutor, SerialExecutor, TlsFiles, dask_client, run_batch
 from ..config import BUDGETS
 from ..errors import ConfigError
-from ._common import build_config, config_option, echo, quiet, search_options, state
+from ._common import build_config, config_option, echo, hand_options, hand_overrides, quiet, search_options, state
 
 
 @click.command("batch")
@@ -39,10 +39,10 @@ from ._common import build_config, config_option, echo, quiet, search_options, s
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), help="OpenGL backend (render.backend).")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Render processes per task (tracking.workers); the batch's parallelism is its jobs.")
-@click.option("--hand-scale", type=float, help="Scale of the hand model (hand.hand_scale).")
-@click.option("--left", is_flag=True, default=None, help="Track left hands (hand.handedness = left).")
+@hand_options
 def batch_command(sessions, outdir, jobs, scheduler, tls_ca_file, tls_cert, tls_key, chunk_frames, overlap,
-                  particles, generations, budget, config_path, skin_path, seed, backend, workers, hand_scale, left):
+                  particles, generations, budget, config_path, skin_path, seed, backend, workers, hand_scale, hand,
+                  left, landmarks):
     """Track every SESSION (directories, globs, or @FILE listing them) into OUTDIR.
 
     Writes OUTDIR/<name>.h5 per session (poses.h5, as `track` writes it) and
@@ -59,7 +59,7 @@ def batch_command(sessions, outdir, jobs, scheduler, tls_ca_file, tls_cert, tls_
     cfg = build_config(config_path, {"pso.particles": particles, "pso.generations": generations,
                                      "pso.seed": seed, "render.backend": backend, "tracking.workers": workers,
                                      "skin.model": None if skin_path is None else str(skin_path),
-                                     "hand.hand_scale": hand_scale, "hand.handedness": "left" if left else None})
+                                     **hand_overrides(hand_scale, hand, left, landmarks)})
     # workers run elsewhere (another folder, another machine): the files a configuration names are absolute
     cfg = cfg.override({key: str(Path(value).resolve()) for key, value in
                         (("skin.model", cfg.skin.model), ("hand.model", cfg.hand.model)) if value})

@@ -19,7 +19,7 @@ from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
 from ..track.tracker import STAGES, Tracker, plan_resume, track_session
-from ._common import build_config, config_option, echo, progress, search_options
+from ._common import build_config, config_option, echo, hand_options, hand_overrides, progress, search_options
 
 
 @click.command("track")
@@ -37,17 +37,7 @@ from ._common import build_config, config_option, echo, progress, search_options
               help="Random seed (pso.seed); runs with the same seed and --workers are reproducible bit for bit.")
 @click.option("--gl", "backend", type=click.Choice(["osmesa", "egl"]), help="OpenGL backend (render.backend).")
 @click.option("--workers", type=int, help="Render processes (tracking.workers; default 1: llvmpipe already uses both cores).")
-@click.option("--hand-scale", "hand_scale", metavar="auto|SCALE",
-              help="Scale of the hand model to the user's hand: a number (hand.hand_scale), or auto (the default: "
-                   "estimated from the landmarks over the first frames, recorded in poses.h5).")
-@click.option("--hand", "hand", type=click.Choice(["auto", "right", "left"]),
-              help="Which hand: auto (the default: the landmark network's handedness), right or left.")
-@click.option("--left", is_flag=True, default=None, help="Track a left hand (same as --hand left).")
-@click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
-              help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
-                   "thesis's tracker as before this feature (bit for bit with its observation and meshes: "
-                   "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005, "
-                   "tracking.backward_frames = 0).")
+@hand_options
 @click.option("--resume", is_flag=True, help="Continue an interrupted OUTPUT from its last row (from the start of a "
               "backward pass over a start whose rows are among the last 10: tracking.backward_frames).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing OUTPUT (without it, an existing file is kept).")
@@ -59,24 +49,10 @@ def track_command(session, output, start, end, step, particles, generations, bud
         raise ConfigError("give either --budget or --particles/--generations, not both")
     if budget:
         particles, generations = BUDGETS[budget]
-    if left and hand not in (None, "left"):
-        raise ConfigError(f"--left contradicts --hand {hand}")
-    hand = "left" if left else hand
-    scale_value = estimate = None
-    if hand_scale is not None:
-        if hand_scale.strip().lower() == "auto":
-            estimate = True
-        else:
-            try:
-                scale_value, estimate = float(hand_scale), False
-            except ValueError:
-                raise ConfigError(f"--hand-scale must be 'auto' or a number, got {hand_scale!r}") from None
     cfg = build_config(config_path, {"pso.particles": particles, "pso.generations": generations,
                                      "pso.seed": seed, "render.backend": backend, "tracking.workers": workers,
                                      "skin.model": None if skin_path is None else str(skin_path),
-                                     "hand.hand_scale": scale_value, "hand.estimate_scale": estimate,
-                                     "hand.handedness": hand,
-                                     "landmarks.enabled": None if landmarks is None else landmarks == "on"})
+                                     **hand_overrides(hand_scale, hand, left, landmarks)})
     s = Session(session)
     if cfg.segment.isolation == "skin":
         s.require_colour("segment.isolation = 'skin' (skin blobs)")

@@ -19,6 +19,7 @@ from .poses import (
     PosesWriter,
     count_rows,
     read_poses,
+    same_session,
 )
 from .session import (
     FORMAT,
@@ -76,6 +77,7 @@ __all__ = [
     "read_ground_truth",
     "read_image",
     "read_poses",
+    "same_session",
     "select_frames",
     "session_stats",
     "utc_now",

@@ -77,7 +77,7 @@ class PoseRow:
     skin_uv_second_moment: np.ndarray | None = None  # (2, 2) its second moment
 
 
-def _same_session(written: str, given: str) -> bool:
+def same_session(written: str, given: str) -> bool:
     """Whether two spellings of a session's path (as two runs were given them) name the same folder: the
     same text, or the same existing folder from here (``s60``, ``./s60/``, ``/abs/s60``)."""
     if written == given:
@@ -162,7 +162,7 @@ class PosesWriter:
             raise FormatError(f"cannot resume: no timing/{missing[0]} dataset (written by another version?)",
                               self.path)
         written = _str(f.attrs.get("session", ""))
-        if "session" in attrs and not _same_session(written, attrs["session"]):
+        if "session" in attrs and not same_session(written, attrs["session"]):
             f.close()
             raise FormatError(f"cannot resume: written for session {written!r}, not {attrs['session']!r}",
                               self.path)
