@@ -11,7 +11,9 @@ from __future__ import annotations
 import importlib
 import logging
 import pkgutil
+import signal
 import sys
+import threading
 import traceback
 
 import click
@@ -59,10 +61,25 @@ def _register() -> None:
 _register()
 
 
+def _terminated(signum, frame):
+    """SIGTERM (a cluster's time limit, ``kill``) stops a command as Ctrl-C does: rows kept, manifest written."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console-script entry point; returns the exit code."""
     args = sys.argv[1:] if argv is None else argv
     verbose = any(a in ("-v", "--verbose") for a in args)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminated) if in_main_thread else None
+    try:
+        return _main(args, verbose)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(args: list[str], verbose: bool) -> int:
     try:
         code = cli.main(args=args, prog_name="handtrack", standalone_mode=False)
         if type(code) is int:  # click returns the code of an Exit raised by a command

@@ -171,8 +171,8 @@ def test_save_swarm_stores_the_last_generation_best_first(session, full_window2,
 
 # --- interrupt and resume -----------------------------------------------------------------------------
 
-def _interrupt_after_first_rows(cmd, kw, out: Path) -> tuple[int, str]:
-    """Run ``cmd``, send SIGINT once ``out`` has a row; the return code and stderr."""
+def _interrupt_after_first_rows(cmd, kw, out: Path, signum=signal.SIGINT) -> tuple[int, str]:
+    """Run ``cmd``, send ``signum`` once ``out`` has a row; the return code and stderr."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
     try:
         deadline = time.monotonic() + 120
@@ -183,7 +183,7 @@ def _interrupt_after_first_rows(cmd, kw, out: Path) -> tuple[int, str]:
                 rows = len(read_poses(out))
             except (FormatError, OSError):
                 rows = 0  # not created yet, or caught between two writes
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signum)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -191,13 +191,16 @@ def _interrupt_after_first_rows(cmd, kw, out: Path) -> tuple[int, str]:
     return proc.returncode, err.decode().strip()
 
 
-def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, full_window2, short_window, tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, full_window2, short_window, tmp_path,
+                                                                      signum):
+    """Ctrl-C, or SIGTERM (a cluster's time limit), keeps the rows written; --resume completes them."""
     full = full_window2
     out = tmp_path / "part.h5"
     cmd, kw = cli_subprocess("track", session, "-o", out, "--workers", "1", "--config", short_window)
     for _ in range(3):  # the run may finish its last frames before the signal lands: then interrupt it again
         out.unlink(missing_ok=True)
-        returncode, err = _interrupt_after_first_rows(cmd, kw, out)
+        returncode, err = _interrupt_after_first_rows(cmd, kw, out, signum)
         if not (returncode == 0 and len(read_poses(out)) == FRAMES):
             break
     assert returncode == 130, err
