@@ -83,7 +83,8 @@ def batch_command(sessions, outdir, jobs, scheduler, tls_ca_file, tls_cert, tls_
     for s in warn:
         echo(f"{s.name}: {s.warning}")
     rate = outcome.frames_tracked / outcome.wall_s if outcome.wall_s > 0 else 0.0
-    echo(f"{done} of the manifest's {len(m.sessions)} sessions done, {outcome.tasks_run} tasks run, {outcome.frames_tracked} frames tracked in "
+    echo(f"{done} of the manifest's {len(m.sessions)} sessions done, {outcome.tasks_run} tasks run, "
+         f"{outcome.frames_tracked} frames tracked in "
          f"{outcome.wall_s:.1f} s ({rate:.2f} frames/s) -> {outcome.manifest_path}")
 
 
