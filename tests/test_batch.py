@@ -354,12 +354,17 @@ def test_jobs_start_a_local_cluster_and_a_chunked_run_joins_correctly(work, refe
                  "--overlap", "2") == 0
     joined = read_poses(out / "long.h5")
     assert joined.frame_index.tolist() == list(range(12))
-    assert json.loads(joined.attrs["batch_chunks"])[1] == {"first": 5, "end": 10, "tracked_from": 3}
-    for start, first, end in ((0, 0, 5), (3, 5, 10), (8, 10, 12)):
+    chunks = json.loads(joined.attrs["batch_chunks"])
+    assert {k: chunks[1][k] for k in ("first", "end", "tracked_from")} == {"first": 5, "end": 10, "tracked_from": 3}
+    for k, (start, first, end) in enumerate(((0, 0, 5), (3, 5, 10), (8, 10, 12))):
         ref = tmp_path / f"ref_{start}.h5"
         assert main(["-q", "track", str(work / "long"), "-o", str(ref), "--config", str(work / "small.toml"),
                      "--workers", "1", "--start", str(start), "--end", str(end)]) == 0
-        assert same_rows(joined, read_poses(ref), slice(first, end), slice(first - start, None))
+        alone = read_poses(ref)
+        assert same_rows(joined, alone, slice(first, end), slice(first - start, None))
+        # the hand each chunk learned from its own frames is kept beside its frames
+        assert chunks[k]["hand_model"] == json.loads(alone.attrs["hand_model"])
+        assert chunks[k]["hand_estimate"] == json.loads(alone.attrs["hand_estimate"])
     assert not (out / ".chunks").exists()
     m = load_manifest(out)
     assert "127.0.0.1" in m.executor and [c.state for c in m.sessions[0].chunks] == ["done"] * 3

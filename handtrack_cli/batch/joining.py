@@ -8,7 +8,8 @@ session alone; the first chunk's are therefore those of a whole ``track`` run,
 and a later chunk's rows differ from a whole run's only where its
 re-initialisation at ``tracked_from`` has not yet converged to the same
 track (near a chunk's start). The joined file records the chunks in its
-``batch_chunks`` attribute (JSON: first, end, tracked_from of each).
+``batch_chunks`` attribute (JSON: first, end, tracked_from of each, and the hand model and estimate
+each chunk learned; the file's own ``hand_model`` and ``hand_estimate`` are the first chunk's).
 """
 
 from __future__ import annotations
@@ -23,15 +24,26 @@ from ..track import STAGES
 from .manifest import ChunkEntry
 
 
+def _json(text):
+    """A JSON attribute's value (its text when it is not JSON)."""
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return str(text)
+
+
 def join_chunks(chunk_files: list[Path], chunks: list[ChunkEntry], output: str | Path) -> int:
     """Write ``output`` (via ``output.part``, renamed when whole) from the chunks' files; returns rows."""
     output = Path(output)
     part = output.with_name(output.name + ".part")
     parts = [read_poses(p) for p in chunk_files]
     attrs = {k: v for k, v in parts[0].attrs.items()
-             if k in ("config", "skin_model", "hand_model", "session")}
-    attrs["batch_chunks"] = json.dumps([{"first": c.first, "end": c.end, "tracked_from": c.tracked_from}
-                                        for c in chunks])
+             if k in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
+    # each chunk learned its own hand (side, scale) from its own frames: every chunk's is kept
+    attrs["batch_chunks"] = json.dumps([{"first": c.first, "end": c.end, "tracked_from": c.tracked_from,
+                                         **{k: _json(poses.attrs.get(k)) for k in ("hand_model", "hand_estimate")
+                                            if poses.attrs.get(k)}}
+                                        for c, poses in zip(chunks, parts)])
     part.unlink(missing_ok=True)
     rows = 0
     with PosesWriter(part, STAGES, attrs, landmarks=parts[0].landmarks_uv is not None,
