@@ -270,6 +270,8 @@ SESSION_PROBLEMS = {
     "8-bit depth": (3, "depth/00000"),
     "unreadable png": (3, "rgb/00000"),
     "missing intrinsics": (1, "session.json"),
+    "device not a string": (1, "session.json"),
+    "timestamps not finite": (1, "session.json"),
 }
 
 
@@ -497,8 +499,12 @@ def test_optional_skin_keys_of_a_wrong_type_are_problems_as_for_the_reader(tmp_p
 
 # --- the second opinion on the broken files -------------------------------------------------------
 
+#: Broken sessions ../shared/tools/check_formats.py lets pass (it does not look at these fields' types);
+#: handtrack's own check and reader refuse them.
+SECOND_OPINION_LENIENT = {"device not a string", "timestamps not finite"}
+
 BROKEN_FILES = (
-    [("session", c, _broken_session) for c in BROKEN]
+    [("session", c, _broken_session) for c in BROKEN if c not in SECOND_OPINION_LENIENT]
     + [("session", "ground truth beyond the session", lambda c, t: _truth_beyond_the_session(t))]
     + [("poses", c, _broken_poses) for c in POSES_BROKEN]
     + [("truth", c, _broken_truth) for c in TRUTH_BROKEN]
