@@ -164,6 +164,9 @@ def test_traceback_only_with_verbose(small_session):
 def test_missing_directory(tmp_path, capsys):
     code, _, err = run(["info", str(tmp_path / "nowhere")], capsys)
     assert code == 2 and "nowhere: no such session directory" in err
+    (tmp_path / "a_file").write_text("x")
+    code, _, err = run(["info", str(tmp_path / "a_file")], capsys)
+    assert code == 2 and "a_file: is a file, not a session directory" in err
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

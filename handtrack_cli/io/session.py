@@ -208,7 +208,8 @@ class Session:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         if not self.path.is_dir():
-            raise SessionError("no such session directory", self.path)
+            raise SessionError("is a file, not a session directory" if self.path.exists() else
+                               "no such session directory", self.path)
         self.info = parse_session_json(self.path / "session.json")
         n = self.info.frame_count
         found = {}
