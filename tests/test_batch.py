@@ -300,9 +300,11 @@ def test_an_output_of_another_session_is_not_taken_as_finished(work, reference, 
                  "--workers", "1"]) == 0
     shutil.copy(done, out / "fist.h5")  # wave's rows where fist's result goes
     capsys.readouterr()
-    assert batch(work / "fist", "-o", out, "--config", work / "small.toml", "-j", "1") == 2
+    assert batch(work / "fist", work / "wave", "-o", out, "--config", work / "small.toml", "-j", "1") == 2
     err = capsys.readouterr().err.strip()
-    assert "fist.h5: already exists, written for session" in err and "\n" not in err, err
+    assert "1 of 2 sessions failed" in err and "fist.h5: already exists, written for session" in err, err
+    states = {s.name: (s.state, s.error) for s in load_manifest(out).sessions}
+    assert states["wave"] == ("done", "") and states["fist"][0] == "failed"  # the others go on
 
 
 def test_a_tls_scheduler_is_used_with_the_certificates_given(work, reference, tmp_path, capsys):

@@ -236,10 +236,13 @@ def test_skin_datasets_of_the_wrong_kind_or_shape_are_named(tmp_path):
     assert_rejected("poses", p, lines=2, naming="skin/")
 
 def test_a_depth_only_session_still_needs_its_depth_frames(tmp_path):
-    """A depth-only session is checked frame by frame like any other."""
+    """A depth-only session is checked frame by frame like any other (its last frame gone, session.json's
+    count is wrong too, as the reader says)."""
     path = _depth_only(tmp_path)
     (path / "depth" / "000001.png").unlink()
-    assert_rejected("session", path, lines=1, naming="depth/000001.png: missing frame")
+    got = assert_rejected("session", path, lines=2, naming="000001.png")
+    assert got[0].endswith("session.json: frame_count is 2 but no stream holds frame 000001.png")
+    assert got[1].endswith("depth/000001.png: missing frame")
 
 
 @second_opinion_only
@@ -264,7 +267,7 @@ SESSION_PROBLEMS = {
     "not json": (1, "session.json"),
     "unknown format": (1, "session.json"),
     "unknown version": (1, "session.json"),
-    "frame count mismatch": (4, "/00000"),  # rgb/ and depth/ 000003.png and 000004.png are missing
+    "frame count mismatch": (5, "0000"),  # session.json's count; rgb/ and depth/ 000003.png, 000004.png missing
     "frames beyond frame_count": (2, "frames beyond frame_count 2"),  # one line for rgb/, one for depth/
     "rgb/depth size mismatch": (3, "depth/00000"),  # each 10x10 depth frame
     "8-bit depth": (3, "depth/00000"),
@@ -310,7 +313,7 @@ def test_a_huge_frame_count_names_the_first_missing_frames_and_counts_the_rest(s
         named = [line for line in got if f"/{stream}/" in line]
         assert len(named) == MISSING_LISTED and named[0].endswith(f"{stream}/000003.png: missing frame")
         assert f"{small_session / stream}: {10**9 - 3 - MISSING_LISTED} more frames missing" in "\n".join(got)
-    assert len(got) == 2 * (MISSING_LISTED + 1)
+    assert len(got) == 2 * (MISSING_LISTED + 1) + 1  # and session.json's count
 
 
 def test_the_command_prints_ok_and_problems_per_path_in_its_own_process(tmp_path):

@@ -293,6 +293,14 @@ def test_train_skin_on_each_layout_gives_the_exact_mean_and_covariance(tmp_path,
     assert m.datasets[0]["images"] == 2 and m.datasets[0]["skin_pixels"] == 50
 
 
+def test_train_skin_json_is_the_model_alone_on_stdout(tmp_path, capsys):
+    import json
+    a = make_layout(tmp_path / "a", "hgr")
+    capsys.readouterr()
+    assert main(["train-skin", f"hgr:{a}", "-o", str(tmp_path / "skin.json"), "--workers", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["samples"] == 50
+
+
 def test_combined_datasets_in_two_workers_and_inverted_masks(tmp_path, capsys):
     a = make_layout(tmp_path / "a", "hgr")
     b = make_layout(tmp_path / "b", "fsd_a")

@@ -71,7 +71,11 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
         entries.append(entry)
         if (outdir / entry.output_name).exists():  # whole by construction (renamed when finished)
             if entry.state != DONE:  # e.g. finished by a worker after an interruption
-                _check_output(outdir / entry.output_name, cfg, entry.session)
+                try:
+                    _check_output(outdir / entry.output_name, cfg, entry.session)
+                except HandtrackError as e:  # not this session's result: it fails alone, the others go on
+                    entry.state, entry.error, entry.chunks = FAILED, str(e), []
+                    continue
                 _finish_session(outdir, entry)
                 for c in entry.chunks:
                     c.state, c.error = DONE, ""

@@ -71,9 +71,9 @@ def hand_options(fn):
         click.option("--left", is_flag=True, default=None, help="Track a left hand (same as --hand left)."),
         click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
                      help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
-                          "thesis's tracker as before this feature (bit for bit with its observation and meshes: "
-                          "segment.isolation = skin, adapt.enabled = false, render.raycast = false, "
-                          "tracking.forearm_cut_m = 0.005, tracking.backward_frames = 0)."),
+                          "tracker without it; with segment.isolation = skin, adapt.enabled = false, "
+                          "render.raycast = false, tracking.forearm_cut_m = 0.005 and tracking.backward_frames = 0 "
+                          "set too (--config), the thesis's tracker of before, bit for bit."),
     ]
     for option in reversed(options):
         fn = option(fn)

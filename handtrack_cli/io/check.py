@@ -273,6 +273,10 @@ def check_session(path: str | Path) -> list[str]:
     keys = _check_session_json(meta_path, meta, problems)
     n = keys["frame_count"]
     size = (keys["height"], keys["width"]) if keys["width"] and keys["height"] else None
+    last = [] if not n else [(root / st / f"{n - 1:06d}.png").exists() for st in keys["streams"]
+                             if (root / st).is_dir()]
+    if last and not any(last):  # (the reader's rule: session.json's count, not only frames missing)
+        problems.append(f"{meta_path}: frame_count is {n} but no stream holds frame {n - 1:06d}.png")
     for stream in keys["streams"]:
         folder = root / stream
         if not folder.is_dir():
@@ -298,8 +302,6 @@ def check_session(path: str | Path) -> list[str]:
     truth = root / "ground_truth.h5"
     if truth.exists():
         problems.extend(check_truth(truth, frame_count=n))
-    if keys["streams"] == ["depth"]:
-        return problems  # Session reads rgb + depth sessions only (until depth-only reading lands)
     return _gate(problems, lambda: Session(root), root)
 
 
