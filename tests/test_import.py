@@ -224,6 +224,18 @@ def test_import_nyu_bad_options(tmp_path, capsys, args, message):
     assert not (tmp_path / "s").exists()
 
 
+def test_import_nyu_with_joint_names_it_does_not_know_is_refused_not_an_empty_truth(tmp_path, capsys):
+    src = tmp_path / "train"
+    make_nyu(src, kinects=1, frames=2)
+    mat = scipy.io.loadmat(str(src / "joint_data.mat"))
+    names = np.empty((1, 36), dtype=object)
+    names[0, :] = [f"J{i}" for i in range(36)]
+    scipy.io.savemat(str(src / "joint_data.mat"), {"joint_uvd": mat["joint_uvd"], "joint_names": names})
+    assert main(["import", "nyu", str(src), str(tmp_path / "s")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "joint_data.mat: none of joint_names (J0, J1, J2, ...)" in err and "\n" not in err, err
+
+
 def test_import_nyu_not_a_dataset(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["import", "nyu", str(tmp_path / "empty"), str(tmp_path / "s")]) == 2

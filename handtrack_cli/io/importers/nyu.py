@@ -151,6 +151,9 @@ def import_nyu(src: str | Path, out: str | Path, kinect: int = 1, frames: str | 
         raise FormatError(f"joint_uvd holds no frames for kinect {kinect}", src / "joint_data.mat")
     selection = parse_frame_range(frames, uvd.shape[0])
     index = nyu_keypoint_indices(names)
+    if not (index >= 0).any():  # a ground truth of NaN alone would pass for one
+        raise FormatError(f"none of joint_names ({', '.join(names[:3])}, ...) is a NYU joint name this importer "
+                          "maps (docs/nyu-mapping.md)", src / "joint_data.mat")
     first_rgb, first_depth = read_nyu_frame(src, kinect, selection[0] + 1)
     h, w = first_depth.shape
     writer = SessionWriter(out, w, h, NYU_INTRINSICS, fps=NYU_FPS, device="nyu", overwrite=overwrite,
