@@ -427,3 +427,13 @@ def test_batch_has_tracks_hand_options_and_a_number_holds_the_scale_as_in_track(
     assert hand_overrides("auto", None, True, None)["hand.estimate_scale"] is True
     with pytest.raises(ConfigError, match="contradicts"):
         hand_overrides(None, "right", True, None)
+
+
+def test_a_bad_skin_model_is_one_line_before_any_task(work, tmp_path, capsys):
+    bad = tmp_path / "skin.json"
+    bad.write_text("{bad")
+    capsys.readouterr()
+    assert batch(work / "fist", work / "wave", "-o", tmp_path / "out", "--skin", bad, "-j", "1") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"handtrack: error: {bad}: not valid JSON") and "\n" not in err, err
+    assert not (tmp_path / "out").exists()  # no task ran, no manifest of failed sessions

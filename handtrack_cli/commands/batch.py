@@ -12,6 +12,8 @@ from tqdm import tqdm
 from ..batch import DaskExecutor, SerialExecutor, TlsFiles, dask_client, run_batch
 from ..config import BUDGETS
 from ..errors import ConfigError
+from ..model import HandModel
+from ..observe import SkinModel
 from ._common import build_config, config_option, echo, hand_options, hand_overrides, quiet, search_options, state
 
 
@@ -63,6 +65,9 @@ def batch_command(sessions, outdir, jobs, scheduler, tls_ca_file, tls_cert, tls_
     # workers run elsewhere (another folder, another machine): the files a configuration names are absolute
     cfg = cfg.override({key: str(Path(value).resolve()) for key, value in
                         (("skin.model", cfg.skin.model), ("hand.model", cfg.hand.model)) if value})
+    # the files every task reads, read once here: a bad one is one line before any task, not one per session
+    SkinModel.from_config(cfg.skin)
+    HandModel.from_config(cfg.hand)
     jobs = jobs or os.cpu_count() or 1
     verbose = bool(state() and state().verbose)
 
