@@ -477,7 +477,7 @@ def build_plots(poses: Poses, evaluation: Evaluation | None, truth: GroundTruth 
                           "network found (poses.h5), and its presence score: a second opinion without ground "
                           "truth. A jump: they disagree (either may be wrong)."))
     if poses.skin_updates is not None and (poses.skin_updates > 0).any():
-        prior = _json_attr(poses, "skin_model")
+        prior = poses.json_attr("skin_model")
         prior_mean = prior.get("mean") if isinstance(prior, dict) else None
         plots.append(Plot("skin", "Adapted skin colour",
                           plot_skin_colour(poses.frame_index, poses.skin_updates, poses.skin_uv_mean,
@@ -611,18 +611,9 @@ def _fmt(value, unit: str = "", digits: int = 1) -> str:
     return f"{value:.{digits}f}{unit}"
 
 
-def _json_attr(poses: Poses, key: str):
-    """The attribute ``key`` parsed as JSON; None when absent or not JSON."""
-    text = poses.attrs.get(key, "")
-    try:
-        return json.loads(text) if text else None
-    except (TypeError, ValueError):
-        return None
-
-
 def hand_model_summary(poses: Poses) -> str:
     """One line about the run's hand model (name, handedness, scale), from its ``hand_model`` attribute."""
-    model = _json_attr(poses, "hand_model")
+    model = poses.json_attr("hand_model")
     if not isinstance(model, dict):
         text = str(poses.attrs.get("hand_model", "") or "not recorded")
         return text if len(text) <= 120 else text[:117] + "..."
@@ -718,7 +709,7 @@ def config_rows(poses: Poses) -> list[tuple[str, str]]:
 
 def recorded_config(poses: Poses) -> Config | None:
     """The run's configuration (its ``config`` attribute); None when it is not one this version reads."""
-    tree = _json_attr(poses, "config")
+    tree = poses.json_attr("config")
     if not isinstance(tree, dict):
         return None
     try:
@@ -743,7 +734,7 @@ def _flatten(tree, prefix: str = "") -> list[tuple[str, str]]:
 
 def hand_model_rows(poses: Poses) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
     """(description rows, pose-limit rows) of the ``hand_model`` attribute; both empty when it is not JSON."""
-    model = _json_attr(poses, "hand_model")
+    model = poses.json_attr("hand_model")
     if not isinstance(model, dict):
         return [], []
     rows = [(k, str(model[k])) for k in ("name", "source", "handedness") if k in model]
@@ -780,7 +771,7 @@ def _dataset_label(dataset) -> str:
 
 def skin_model_rows(poses: Poses) -> list[tuple[str, str]]:
     """Rows of the ``skin_model`` attribute (formats.md 4); empty when it is not JSON."""
-    skin = _json_attr(poses, "skin_model")
+    skin = poses.json_attr("skin_model")
     if not isinstance(skin, dict) or not skin:
         return []
     rows = []

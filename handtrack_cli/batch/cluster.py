@@ -205,7 +205,7 @@ class DaskExecutor:
     def stop(self, timeout_s: float = STOP_TIMEOUT_S):
         """Interrupted: running tasks stop at their next row; yields (task, result) of those that report
         within ``timeout_s``, then cancels everything."""
-        left = [f for f, _ in getattr(self, "_by_key", {}).values()]  # those not read yet
+        left = [f for f, _ in self._by_key.values()]  # those not read yet
         if not left:
             return
         try:
@@ -218,8 +218,6 @@ class DaskExecutor:
                     key = self._finished.get(timeout=max(0.01, deadline - time.monotonic()))
                 except queue.Empty:
                     break
-                if key not in self._by_key:
-                    continue
                 f, task = self._by_key[key]
                 reported += 1
                 if f.status == "finished":

@@ -66,7 +66,7 @@ def config_differences(cfg: Config, stored: dict) -> list[str]:
 def foreign_output(done: Poses, cfg: Config, session: str) -> str:
     """Why a poses file the batch finds where a session's output goes is not that session's under ``cfg``
     ("" when it is): another configuration (the first differences) or another session."""
-    diff = config_differences(cfg, json.loads(done.attrs.get("config", "{}")))
+    diff = config_differences(cfg, done.config)
     if diff:
         return f"written with another configuration ({'; '.join(diff[:3])})"
     written = str(done.attrs.get("session", ""))
@@ -147,14 +147,14 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
     final, part = Path(task.output), Path(task.partial)
     if should_stop is not None and should_stop():  # started after the batch was interrupted
         return TaskResult(count_rows(part) or 0, time.perf_counter() - t0, worker=worker_name(), stopped=True)
+    cfg = worker_config(from_dict(json.loads(task.config_json)))
     if final.exists():  # finished by an earlier attempt whose report was lost
         done = read_poses(final)
-        why = foreign_output(done, from_dict(json.loads(task.config_json)), task.session)
+        why = foreign_output(done, cfg, task.session)
         if why:
             raise HandtrackError(f"already exists, {why}; use another output folder", final)
         tracking_s, counts = summarise(done)
         return TaskResult(len(done), time.perf_counter() - t0, tracking_s, len(done), counts, worker_name())
-    cfg = worker_config(from_dict(json.loads(task.config_json)))
     session = Session(task.session)
     if task.end > len(session):
         raise HandtrackError(f"has {len(session)} frames, the batch planned {task.end} (changed since?)",
@@ -163,23 +163,27 @@ def _run_locked(task: Task, on_row, t0: float, should_stop) -> TaskResult:
     skin_model = SkinModel.from_config(cfg.skin)
     resume, state, already, learned = False, (None, None), 0, None
     if part.exists():
+        unreadable = (FormatError, OSError, KeyError, ValueError, RuntimeError)
         try:
             done = read_poses(part)
-        except (FormatError, OSError, KeyError, ValueError, RuntimeError):
+        except unreadable:
             done = None
         # rows another configuration or session wrote are not thrown away (track --resume refuses them too)
         why = "" if done is None else foreign_output(done, cfg, task.session)
         if why:
             raise HandtrackError(f"holds {len(done)} rows {why}; remove it to track the task afresh", part)
-        try:
-            if done is None:
-                raise FormatError("unreadable")
-            plan = plan_resume(done)  # rows a backward pass changed: from its start again
+        plan = None
+        if done is not None:
+            try:
+                plan = plan_resume(done)  # rows a backward pass changed: from its start again
+            except unreadable:
+                pass
+        if plan is None:
+            part.unlink()  # a file a killed worker left unreadable: track the task afresh
+        else:
             if plan.last_frame is not None:
                 frames = [i for i in frames if i > plan.last_frame]
             resume, state, already, learned = True, plan.state, plan.keep, plan.learned
-        except (FormatError, OSError, KeyError, ValueError, RuntimeError):
-            part.unlink()  # a file a killed worker left unreadable: track the task afresh
     tracker = Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
     if learned:  # the hand the interrupted task had learned from the landmarks by its last row (issue 16)
         tracker.restore_hand(*learned)

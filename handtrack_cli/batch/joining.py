@@ -24,14 +24,6 @@ from ..track import STAGES
 from .manifest import ChunkEntry
 
 
-def _json(text):
-    """A JSON attribute's value (its text when it is not JSON)."""
-    try:
-        return json.loads(text)
-    except (TypeError, ValueError):
-        return str(text)
-
-
 def join_chunks(chunk_files: list[Path], chunks: list[ChunkEntry], output: str | Path) -> int:
     """Write ``output`` (via ``output.part``, renamed when whole) from the chunks' files; returns rows."""
     output = Path(output)
@@ -41,8 +33,8 @@ def join_chunks(chunk_files: list[Path], chunks: list[ChunkEntry], output: str |
              if k in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
     # each chunk learned its own hand (side, scale) from its own frames: every chunk's is kept
     attrs["batch_chunks"] = json.dumps([{"first": c.first, "end": c.end, "tracked_from": c.tracked_from,
-                                         **{k: _json(poses.attrs.get(k)) for k in ("hand_model", "hand_estimate")
-                                            if poses.attrs.get(k)}}
+                                         **{k: poses.json_attr(k) for k in ("hand_model", "hand_estimate")
+                                            if poses.json_attr(k) is not None}}
                                         for c, poses in zip(chunks, parts)])
     part.unlink(missing_ok=True)
     rows = 0

@@ -124,7 +124,7 @@ def train_skin_command(datasets, output, holdout, tests, seed, plot, strong_prob
         raise HandtrackError("output folder does not exist", output.parent)
     train_sets = [open_dataset(d, skin_value, invert_masks) for d in datasets]
     test_sets = [open_dataset(d, skin_value, invert_masks) for d in tests]
-    for d in train_sets + test_sets if not as_json else ():  # (--json: stdout holds the model alone)
+    for d in [] if as_json else train_sets + test_sets:  # (--json: stdout holds the model alone)
         echo(f"data set     {d.name}:{d.path}  ({d.size} {'rows' if d.is_uci else 'images'}"
              f"{', ' + d.rule.describe() if d.rule else ''})")
     result = train(train_sets, strong, weak, holdout=holdout, test=test_sets or None, seed=seed,

@@ -273,16 +273,16 @@ def check_session(path: str | Path) -> list[str]:
     keys = _check_session_json(meta_path, meta, problems)
     n = keys["frame_count"]
     size = (keys["height"], keys["width"]) if keys["width"] and keys["height"] else None
-    last = [] if not n else [(root / st / f"{n - 1:06d}.png").exists() for st in keys["streams"]
-                             if (root / st).is_dir()]
-    if last and not any(last):  # (the reader's rule: session.json's count, not only frames missing)
+    frames = {st: _frame_files(root / st) for st in keys["streams"] if (root / st).is_dir()}
+    if n and frames and all(n - 1 not in found for found in frames.values()):
+        # (the reader's rule: session.json's count is wrong, not only frames missing)
         problems.append(f"{meta_path}: frame_count is {n} but no stream holds frame {n - 1:06d}.png")
     for stream in keys["streams"]:
         folder = root / stream
-        if not folder.is_dir():
+        if stream not in frames:
             problems.append(f"{folder}: missing folder {stream}/")
             continue
-        found = _frame_files(folder)
+        found = frames[stream]
         if n is None:
             continue
         beyond = sorted(i for i in found if i >= n)

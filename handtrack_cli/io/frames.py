@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 from ..errors import HandtrackError
 
 
-def select_frames(count: int, start: int = 0, end: int | None = None, step: int = 1, path=None) -> range:
+def select_frames(count: int, start: int = 0, end: int | None = None, step: int = 1,
+                  path: str | Path | None = None) -> range:
     """The frames ``start, start + step, ... < end`` of a session of ``count`` frames (``end`` None: all).
 
     ``end`` beyond the session is clipped to ``count``; a negative ``start``

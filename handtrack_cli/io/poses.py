@@ -261,6 +261,14 @@ class Poses:
     def config(self) -> dict:
         return json.loads(self.attrs.get("config", "{}"))
 
+    def json_attr(self, key: str):
+        """The attribute ``key`` parsed as JSON; None when absent or not JSON."""
+        text = self.attrs.get(key, "")
+        try:
+            return json.loads(text) if text else None
+        except (TypeError, ValueError):
+            return None
+
     def row(self, i: int) -> PoseRow:
         """Row ``i`` as a :class:`PoseRow` (to write it into another file): every dataset the file has, its
         timings included."""

@@ -191,6 +191,11 @@ def read_image(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray | No
     return cv2.imdecode(data, flags)
 
 
+def _wxh(shape: tuple[int, ...]) -> str:
+    """An image shape (h, w, ...) as 'WxH'."""
+    return f"{shape[1]}x{shape[0]}"
+
+
 #: Frames whose files decode that :class:`Session` checks at most for the session's size and bit depth.
 PROBE_FRAMES = 5
 
@@ -266,16 +271,13 @@ class Session:
             if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
                 return f"rgb must be 8-bit 3-channel, got {rgb.dtype} {rgb.shape}", rgb_p
             if rgb.shape[:2] != dep.shape:
-                def wxh(shape):
-                    return f"{shape[1]}x{shape[0]}"
                 if rgb.shape[:2] == size:  # the depth is the odd one
-                    return f"depth is {wxh(dep.shape)} but rgb {rgb_p.name} and session.json are {wxh(size)}", dep_p
+                    return f"depth is {_wxh(dep.shape)} but rgb {rgb_p.name} and session.json are {_wxh(size)}", dep_p
                 if dep.shape == size:
-                    return f"rgb is {wxh(rgb.shape)} but depth {dep_p.name} and session.json are {wxh(size)}", rgb_p
-                return f"rgb is {wxh(rgb.shape)} but depth {dep_p.name} is {wxh(dep.shape)}", rgb_p
+                    return f"rgb is {_wxh(rgb.shape)} but depth {dep_p.name} and session.json are {_wxh(size)}", rgb_p
+                return f"rgb is {_wxh(rgb.shape)} but depth {dep_p.name} is {_wxh(dep.shape)}", rgb_p
         if dep.shape != size:
-            return (f"frame size {dep.shape[1]}x{dep.shape[0]} differs from session.json's "
-                    f"{self.info.width}x{self.info.height}", dep_p)
+            return f"frame size {_wxh(dep.shape)} differs from session.json's {_wxh(size)}", dep_p
         return None
 
     # -- access -------------------------------------------------------------
