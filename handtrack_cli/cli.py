@@ -8,6 +8,7 @@ options and turns user errors into one line on stderr (traceback only with
 
 from __future__ import annotations
 
+import ctypes
 import importlib
 import logging
 import pkgutil
@@ -106,14 +107,28 @@ def _main(args: list[str], verbose: bool) -> int:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         click.echo(f"handtrack: error: {where}{e.strerror or e}", err=True)
         return 2
-    except Exception as e:  # an internal error: still one line unless --verbose
-        if verbose:
-            traceback.print_exc()
-        else:
-            click.echo(f"handtrack: internal error: {e.__class__.__name__}: {e} (run with -v for the traceback)",
-                       err=True)
-        return 1
+    except ctypes.ArgumentError as e:
+        if _is_interrupt(e):  # Ctrl-C landed while ctypes converted an OpenGL call's argument (interrupts.py)
+            click.echo("handtrack: interrupted", err=True)
+            return 130
+        return _internal_error(e, verbose)
+    except Exception as e:
+        return _internal_error(e, verbose)
     return 0
+
+
+def _is_interrupt(e: ctypes.ArgumentError) -> bool:
+    """Whether ctypes wrapped a KeyboardInterrupt (its message: ``argument N: KeyboardInterrupt: ...``)."""
+    return any(str(a).split(": ")[1:2] == ["KeyboardInterrupt"] for a in e.args)
+
+
+def _internal_error(e: Exception, verbose: bool) -> int:
+    """An internal error: still one line unless --verbose; exit code 1."""
+    if verbose:
+        traceback.print_exc()
+    else:
+        click.echo(f"handtrack: internal error: {e.__class__.__name__}: {e} (run with -v for the traceback)", err=True)
+    return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -24,8 +24,6 @@ import dataclasses
 import json
 import logging
 import multiprocessing as mp
-import signal
-import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -35,6 +33,7 @@ import numpy as np
 
 from ..camera import Intrinsics, Roi
 from ..config import Config
+from ..interrupts import DeferredInterrupts
 from ..io.poses import (
     STATUS_BAD_FRAME,
     STATUS_NO_HAND,
@@ -800,27 +799,6 @@ def bad_frame_result(index: int, load_s: float = 0.0) -> FrameResult:
     return FrameResult.empty(index, STATUS_BAD_FRAME, {"load": load_s, "total": load_s})
 
 
-def _append_whole(writer: PosesWriter, row: PoseRow) -> None:
-    """``writer.append(row)`` with Ctrl-C held back until every dataset has the row.
-
-    A KeyboardInterrupt between two datasets would leave a partial row (which
-    ``read_poses`` drops and ``--resume`` overwrites, but its work is lost). SIGINT
-    received meanwhile is passed to the previous handler once the row is
-    written (in the main thread only, where Python runs signal handlers).
-    """
-    if threading.current_thread() is not threading.main_thread():
-        writer.append(row)
-        return
-    received = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(frame))
-    try:
-        writer.append(row)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if received and callable(previous):
-        previous(signal.SIGINT, received[0])
-
-
 def resume_point(done: Poses) -> tuple[np.ndarray | None, np.ndarray | None, int | None]:
     """Where ``track --resume`` continues rows already written: (the last pose, the one before it,
     the last frame index), the poses (23,) None where that row was not tracked (a pose is carried only
@@ -935,11 +913,11 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     def emit(result: FrameResult, observation: Observation | None) -> None:
         if writer is not None:
             updates, mean, second = result.skin_state or (0, None, None)
-            _append_whole(writer, PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
-                                          result.energy, result.status, result.timing,
-                                          result.swarm_hypotheses if save_swarm else None,
-                                          result.swarm_scores if save_swarm else None,
-                                          result.landmarks_uv, result.landmarks_presence, updates, mean, second))
+            writer.append(PoseRow(result.frame_index, result.pose, result.keypoints, result.score,
+                                  result.energy, result.status, result.timing,
+                                  result.swarm_hypotheses if save_swarm else None,
+                                  result.swarm_scores if save_swarm else None,
+                                  result.landmarks_uv, result.landmarks_presence, updates, mean, second))
         results.append(result)
         if on_result is not None:
             on_result(result, observation)
@@ -962,33 +940,35 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     try:
         tracker.resume_from(*(resume or (None, None)))
         it = progress(order) if progress else order
-        for k, i in enumerate(it):
-            t_load = time.perf_counter()
-            item = ahead.result() if ahead is not None else _read_frame(session, i)
-            load_s = time.perf_counter() - t_load
-            ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) else None
-            if isinstance(item, BadFrame):
-                tracker.resume_from(None)
-                result = bad_frame_result(i, load_s)
-                result.skin_state = tracker.skin_state()  # unchanged: the frame was not seen
-                if on_bad_frame:
-                    on_bad_frame(item)
-            else:
-                result = tracker.track(item, load_s)
-            if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
-                writer.set_attributes(tracker.hand_attributes())
-                tracker.hand_changed = False
-            observation = tracker.last_observation if on_result is not None else None  # (held: 2 MB a frame)
-            if held:
-                if result.status == STATUS_TRACKED and len(held) < window:
+        with DeferredInterrupts() as interrupts:  # Ctrl-C and SIGTERM land between two frames' rows
+            for k, i in enumerate(it):
+                interrupts.check()
+                t_load = time.perf_counter()
+                item = ahead.result() if ahead is not None else _read_frame(session, i)
+                load_s = time.perf_counter() - t_load
+                ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) else None
+                if isinstance(item, BadFrame):
+                    tracker.resume_from(None)
+                    result = bad_frame_result(i, load_s)
+                    result.skin_state = tracker.skin_state()  # unchanged: the frame was not seen
+                    if on_bad_frame:
+                        on_bad_frame(item)
+                else:
+                    result = tracker.track(item, load_s)
+                if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
+                    writer.set_attributes(tracker.hand_attributes())
+                    tracker.hand_changed = False
+                observation = tracker.last_observation if on_result is not None else None  # (held: 2 MB a frame)
+                if held:
+                    if result.status == STATUS_TRACKED and len(held) < window:
+                        held.append((tracker.last_sighting, result, observation))
+                        continue
+                    release(result.pose if result.status == STATUS_TRACKED else None)
+                if result.status == STATUS_REINITIALISED and window > 0:
                     held.append((tracker.last_sighting, result, observation))
-                    continue
-                release(result.pose if result.status == STATUS_TRACKED else None)
-            if result.status == STATUS_REINITIALISED and window > 0:
-                held.append((tracker.last_sighting, result, observation))
-            else:
-                emit(result, observation)
-        release(None)
+                else:
+                    emit(result, observation)
+            release(None)
     finally:
         if loader is not None:
             loader.shutdown(wait=True, cancel_futures=True)
