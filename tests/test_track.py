@@ -420,7 +420,7 @@ class _InterruptingEnergy:
 
 
 def test_a_ctrl_c_in_the_middle_of_a_row_leaves_whole_rows(session, full, tmp_path):
-    """track_session holds SIGINT back while a row is written: the file stays readable and resumable."""
+    """track_session holds SIGINT back while a row is written, and stops after it: the file stays readable and resumable."""
     from handtrack_cli.io import Session
     from handtrack_cli.track import Tracker, track_session
 

@@ -909,6 +909,7 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     # interrupted run loses the held rows: --resume tracks them again, as an uninterrupted run would)
     held: list[tuple[Sighting, FrameResult, Observation | None]] = []
     window = cfg.tracking.backward_frames
+    interrupts = DeferredInterrupts()  # Ctrl-C and SIGTERM land between two rows, not inside an OpenGL call
 
     def emit(result: FrameResult, observation: Observation | None) -> None:
         if writer is not None:
@@ -921,6 +922,7 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
         results.append(result)
         if on_result is not None:
             on_result(result, observation)
+        interrupts.check()
 
     def release(anchor: np.ndarray | None) -> None:
         """The held rows tracked backwards from ``anchor`` (the pose of the frame after them; None: from the
@@ -940,7 +942,7 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     try:
         tracker.resume_from(*(resume or (None, None)))
         it = progress(order) if progress else order
-        with DeferredInterrupts() as interrupts:  # Ctrl-C and SIGTERM land between two frames' rows
+        with interrupts:
             for k, i in enumerate(it):
                 interrupts.check()
                 t_load = time.perf_counter()
