@@ -69,9 +69,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
         raise HandtrackError("no such directory for poses.h5", path.parent)
     if path.exists() and not (resume or overwrite or to_stdout):
         raise HandtrackError("already exists; --resume continues it, --overwrite replaces it", path)
-    last_pose = before_pose = keep = skin_state = None
-    learned = None
-    recent: list[float] = []
+    keep = state = learned = None
     if resume and path.exists():
         done = read_poses(path)
         stored = from_dict(json.loads(done.attrs.get("config", "{}")))
@@ -80,7 +78,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
             raise HandtrackError(f"cannot resume: written with another configuration ({'; '.join(diff[:3])})", path)
         # rows a backward pass changed are tracked again from its start, unless no frame is left to track
         plan = plan_resume(done, track_again=bool(len(done)) and any(i > int(done.frame_index[-1]) for i in frames))
-        keep, (last_pose, before_pose, recent, skin_state), learned = plan.keep, plan.state, plan.learned
+        keep, state, learned = plan.keep, plan.state, plan.learned
         if plan.last_frame is not None:
             frames = [i for i in frames if i > plan.last_frame]
     attrs = {"config": cfg.to_json(), "skin_model": skin_model.to_json(), "session": str(session)}
@@ -95,7 +93,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
         writer = PosesWriter(path, STAGES, attrs, resume=resume, keep_rows=keep,
                              swarm_particles=cfg.pso.particles if save_swarm else None,
                              landmarks=cfg.landmarks.enabled, skin=cfg.adapt.enabled)
-        track_session(s, cfg, frames, writer=writer, resume=(last_pose, before_pose, recent, skin_state),
+        track_session(s, cfg, frames, writer=writer, resume=state,
                       save_swarm=save_swarm,
                       progress=lambda it: progress(it, total=len(frames), desc="tracking"), tracker=tracker,
                       on_bad_frame=lambda bad: tqdm.write(f"bad frame {bad.index}: {bad}", file=sys.stderr))

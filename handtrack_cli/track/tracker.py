@@ -26,7 +26,7 @@ import logging
 import multiprocessing as mp
 import time
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,16 +109,21 @@ class FrameResult:
 
 @dataclass(frozen=True)
 class Sighting:
-    """What the tracker saw of one frame before its search (:meth:`Tracker.track`): ``observation`` the
+    """What the tracker saw of one frame before its search (:meth:`Tracker.sight`): ``observation`` the
     frame's :class:`Observation` as isolated (before the forearm cut, which depends on the previous pose),
-    ``landmarks`` the network's answer (None: no landmark stage), ``colour`` whether the frame had colour.
-    A backward pass (:meth:`Tracker.track_backward`) searches these again rather than observing the frames
-    twice; holding one costs about 2 MB at 640x480 (the S_O, D_O, skin and candidate images)."""
+    ``landmarks`` the network's answer (None: no landmark stage, or no hand found), ``colour`` whether the
+    frame had colour; ``timing`` the seconds of its stages (load, preprocess, skin, isolate, landmarks: the
+    network, not the inverse kinematics); ``skin_state`` the adapted skin colour after it
+    (:meth:`Tracker.skin_state`). A backward pass (:meth:`Tracker.track_backward`) searches these again
+    rather than observing the frames twice; holding one costs about 2 MB at 640x480 (the S_O, D_O, skin
+    and candidate images)."""
 
     frame_index: int
     observation: Observation
     landmarks: FrameLandmarks | None
     colour: bool
+    timing: dict = field(default_factory=dict, compare=False)
+    skin_state: tuple | None = field(default=None, compare=False)
 
 
 def _worker_main(conn, renderer: DepthRenderer, objective: Objective, blas_threads: int = 0) -> None:
@@ -406,39 +411,66 @@ class Tracker:
     def track(self, frame: Frame, load_s: float = 0.0) -> FrameResult:
         """Estimate the pose of ``frame``; never raises for a frame without a hand. What was seen of the
         frame before its search is left in ``last_sighting`` (None: no hand found). The result carries the
-        adapted skin colour after the frame (``skin_state``)."""
-        result = self._track(frame, load_s)
-        result.skin_state = self.skin_state()
-        return result
-
-    def _track(self, frame: Frame, load_s: float) -> FrameResult:
+        adapted skin colour after the frame (``skin_state``). The same as :meth:`sight` from the previous
+        pose, :meth:`learn` and :meth:`search`."""
         t_start = time.perf_counter()
-        self.evaluator.clock.reset()
-        prev_kp = self._previous_keypoints()
+        sight = self.sight(frame, load_s)
+        self.learn(sight)
+        return self.search(sight, t_start)
+
+    def sight(self, frame: Frame, load_s: float = 0.0, previous: np.ndarray | None | str = "previous",
+              model: HandModel | None = None) -> Sighting:
+        """What is seen of ``frame`` before its search: the observation isolated around ``previous`` (23,)
+        (default: the previous frame's pose; None: none) and the landmarks cropped from its keypoints with
+        ``model`` (default: the tracker's). It touches only the segmenter's and the landmark stage's own
+        state (the adapted skin, the last landmarks), so with ``tracking.lookahead`` it runs in a second
+        thread, in frame order, while the frame before is searched."""
+        previous = self.previous if isinstance(previous, str) else previous
+        model = model or self.model
+        prev_kp = None if previous is None else model.forward(previous).keypoints[0]
         obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp),
-                                     None if self.previous is None else float(finger_curl(self.previous)))
+                                     None if previous is None else float(finger_curl(previous)))
         timing = {"load": load_s, **obs.timing}
-        self.last_observation = self.last_sighting = None
-        if not obs.hand_found:
-            self.previous = self.before = None
-            if self.landmarks is not None:
-                self.landmarks.reset()
-                self._recent_f.clear()
-            timing["total"] = time.perf_counter() - t_start + load_s
-            return FrameResult.empty(frame.index, STATUS_NO_HAND, timing)
         flm = None
         if self.landmarks is not None:
-            self.landmarks.clock.reset()
-            # the crop: the previous pose's projected keypoints (stored in poses.h5, so a resumed run
-            # crops as an uninterrupted one), else the blob
-            hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
-            flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, self.model.hand_length_m(), hint)
-            if flm is not None and flm.found:
-                self._learn_hand(flm, frame.index)
-                if self.hand_changed:
-                    prev_kp = self._previous_keypoints()
-        self.last_sighting = Sighting(frame.index, obs, flm, frame.rgb is not None)
-        return self._search(self.last_sighting, prev_kp, timing, t_start)
+            if not obs.hand_found:
+                self.landmarks.reset()
+            else:
+                t_landmarks = time.perf_counter()
+                # the crop: the previous pose's projected keypoints (stored in poses.h5, so a resumed run
+                # crops as an uninterrupted one), else the blob
+                hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
+                if hint is None:  # (never the stage's last landmarks: a look-ahead sees from an older pose,
+                    self.landmarks.reset()  # and a resumed run could not crop from them again)
+                flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, model.hand_length_m(), hint)
+                timing["landmarks"] = time.perf_counter() - t_landmarks
+        return Sighting(frame.index, obs, flm, frame.rgb is not None, timing, self.skin_state())
+
+    def learn(self, sight: Sighting) -> None:
+        """What a frame's confident landmarks tell of the hand (handedness, scale: :meth:`_learn_hand`);
+        it may change the model (``hand_changed``)."""
+        if sight.landmarks is not None and sight.landmarks.found:
+            self._learn_hand(sight.landmarks, sight.frame_index)
+
+    def search(self, sight: Sighting, t_start: float | None = None) -> FrameResult:
+        """The pose of the frame seen in ``sight`` (:meth:`sight`, after :meth:`learn`), searched from the
+        previous pose; ``t_start``: when the frame's work began (its ``total`` time; default now)."""
+        t_start = time.perf_counter() if t_start is None else t_start
+        timing = dict(sight.timing)
+        self.last_observation = self.last_sighting = None
+        if not sight.observation.hand_found:
+            self.previous = self.before = None
+            if self.landmarks is not None:
+                self._recent_f.clear()
+            timing["total"] = time.perf_counter() - t_start + timing.get("load", 0.0)
+            result = FrameResult.empty(sight.frame_index, STATUS_NO_HAND, timing)
+        else:
+            if self.landmarks is not None:
+                self.landmarks.clock.reset()
+            self.last_sighting = sight
+            result = self._search(sight, self._previous_keypoints(), timing, t_start)
+        result.skin_state = sight.skin_state
+        return result
 
     def track_backward(self, sightings: list[Sighting], forward: list[FrameResult], anchor: np.ndarray
                        ) -> list[tuple[FrameResult, Observation | None]]:
@@ -554,9 +586,9 @@ class Tracker:
         inside = ev.clock.total()
         if self.landmarks is not None:
             self._recent_f.append(float(np.float32(score)))  # as poses.h5 stores it (for --resume)
-            lm = self.landmarks.clock.seconds
-            timing["landmarks"] = lm["landmarks"] + lm["ik"]
-            inside += lm["ik"]  # the inverse kinematics ran inside the optimisation's clock
+            ik = self.landmarks.clock.seconds["ik"]
+            timing["landmarks"] = timing.get("landmarks", 0.0) + ik  # the network (:meth:`sight`) and the IK
+            inside += ik  # the inverse kinematics ran inside the optimisation's clock
         timing["optimise"] = max(0.0, elapsed - inside)
         timing["total"] = time.perf_counter() - t_start + timing.get("load", 0.0)
         # the last generation, best first; an initialisation search's larger swarm is cut to p particles
@@ -844,8 +876,8 @@ class ResumePlan:
 
     ``keep``: the rows it keeps (:func:`resumable_rows`; the rest are tracked again); ``last_frame``: the
     frame index of the last row kept (None: none); ``state``: (pose, pose before, recent scores F, the
-    adapted skin colour after the last row kept, or None when the file does not store it) for
-    :func:`track_session`'s ``resume``; ``learned``: (hand_estimate, last_frame) for
+    adapted skin colour after the last row kept, or None when the file does not store it, the
+    :func:`lookahead_pose`) for :func:`track_session`'s ``resume``; ``learned``: (hand_estimate, last_frame) for
     :meth:`Tracker.restore_hand`, None when no row is kept.
     """
 
@@ -862,11 +894,21 @@ def plan_resume(done: Poses, track_again: bool = True) -> ResumePlan:
     done = done.head(keep)
     last, before, last_frame = resume_point(done)
     if last_frame is None:
-        return ResumePlan(keep, None, (last, before, [], None), None)
+        return ResumePlan(keep, None, (last, before, [], None, None), None)
     recent, estimate = resume_extras(done)
     skin = None if done.skin_updates is None else (int(done.skin_updates[-1]), done.skin_uv_mean[-1],
                                                    done.skin_uv_second_moment[-1])
-    return ResumePlan(keep, last_frame, (last, before, recent, skin), (estimate, last_frame))
+    return ResumePlan(keep, last_frame, (last, before, recent, skin, lookahead_pose(done)), (estimate, last_frame))
+
+
+def lookahead_pose(done: Poses) -> np.ndarray | None:
+    """With ``tracking.lookahead``, the pose (23,) the frame after the rows ``done`` is seen from: the one
+    carried into the last row's search, i.e. the row before it when tracked or re-initialised and the last
+    row is not a bad frame (which forgets the pose before its search); else None."""
+    carried = (STATUS_TRACKED, STATUS_REINITIALISED)
+    if len(done) < 2 or done.status[-1] == STATUS_BAD_FRAME or done.status[-2] not in carried:
+        return None
+    return done.poses[-2]
 
 
 def resume_extras(done: Poses) -> tuple[list[float], dict]:
@@ -890,15 +932,19 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                   on_result=None) -> list[FrameResult]:
     """Track ``frames`` (indices, in order) of ``session``; each row goes to ``writer`` as it is made.
 
-    ``resume`` = (pose, pose before, recent scores F, skin state) of the rows already written
-    (:class:`ResumePlan`'s ``state``; see :meth:`Tracker.resume_from`). ``progress`` wraps the frame iterator
+    ``resume`` = (pose, pose before, recent scores F, skin state, look-ahead pose) of the rows
+    already written (:class:`ResumePlan`'s ``state``; :meth:`Tracker.resume_from`, :func:`lookahead_pose`).
+    ``progress`` wraps the frame iterator
     (tqdm); ``on_bad_frame(BadFrame)`` is told of unreadable frames;
     ``on_result(FrameResult, Observation or None)`` of every row written, with
     the S_O its swarm fitted. With ``tracking.backward_frames``, the rows
     from each (re-)initialisation on are searched again backwards
     (:meth:`Tracker.track_backward`, on what the forward pass saw of their
-    frames) before they are written. Returns the
-    results (also when interrupted: what was written).
+    frames) before they are written. With ``tracking.lookahead``, frame k + 1 is read and seen
+    (:meth:`Tracker.sight`: isolated, its landmarks found) in a second thread while frame k is searched,
+    from the pose carried into frame k's search (one frame older than without it); a row's ``total`` is
+    then its step's wall time, and its stage times overlap. Returns the results (also when interrupted:
+    what was written).
     """
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
@@ -927,6 +973,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     def release(anchor: np.ndarray | None) -> None:
         """The held rows tracked backwards from ``anchor`` (the pose of the frame after them; None: from the
         last held row's, which is written as it is), then written."""
+        if ahead is not None:  # the backward pass resets the landmark stage, which the look-ahead thread uses
+            wait([ahead])
         rows, tail = held[:], []
         held.clear()
         if anchor is None and rows:
@@ -936,27 +984,56 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             emit(result, observation)
 
     # tracking.prefetch: frame k + 1 is read in a second thread while frame k is tracked; a frame's load time
-    # is then what its reading added to the frame (the wait for it)
-    loader = ThreadPoolExecutor(1, "handtrack-load") if cfg.tracking.prefetch else None
+    # is then what its reading added to the frame (the wait for it). tracking.lookahead: it is also seen there.
+    lookahead = cfg.tracking.lookahead
+    loader = ThreadPoolExecutor(1, "handtrack-load") if cfg.tracking.prefetch or lookahead else None
     ahead: Future | None = None
+    state = tuple(resume or ())
+    seen_from = state[4] if len(state) > 4 else None  # the pose the first frame is seen from, with lookahead
+
+    def seen(index: int, previous: np.ndarray | None, model) -> tuple[Sighting | BadFrame, float]:
+        """Frame ``index`` read and seen from ``previous`` with ``model`` (the look-ahead thread's work)."""
+        t_load = time.perf_counter()
+        item = _read_frame(session, index)
+        load_s = time.perf_counter() - t_load
+        return (item if isinstance(item, BadFrame) else tracker.sight(item, load_s, previous, model)), load_s
+
     try:
-        tracker.resume_from(*(resume or (None, None)))
+        tracker.resume_from(*(state[:4] or (None,)))
         it = progress(order) if progress else order
+        if lookahead and order:
+            ahead = loader.submit(seen, order[0], None if seen_from is None else np.asarray(seen_from, np.float32),
+                                  tracker.model)
         with interrupts:
             for k, i in enumerate(it):
                 interrupts.check()
                 t_load = time.perf_counter()
-                item = ahead.result() if ahead is not None else _read_frame(session, i)
-                load_s = time.perf_counter() - t_load
-                ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) else None
-                if isinstance(item, BadFrame):
+                if lookahead:
+                    sight, load_s = ahead.result()
+                    t_start = t_load
+                else:
+                    item = ahead.result() if ahead is not None else _read_frame(session, i)
+                    load_s = time.perf_counter() - t_load
+                    ahead = loader.submit(_read_frame, session, order[k + 1]) if loader and k + 1 < len(order) \
+                        else None
+                    t_start = time.perf_counter()
+                    sight = item if isinstance(item, BadFrame) else tracker.sight(item, load_s)
+                bad = isinstance(sight, BadFrame)
+                if bad:
                     tracker.resume_from(None)
                     result = bad_frame_result(i, load_s)
                     result.skin_state = tracker.skin_state()  # unchanged: the frame was not seen
                     if on_bad_frame:
-                        on_bad_frame(item)
+                        on_bad_frame(sight)
                 else:
-                    result = tracker.track(item, load_s)
+                    tracker.learn(sight)
+                if lookahead:  # the next frame is seen from the pose this frame is searched from
+                    ahead = loader.submit(seen, order[k + 1], tracker.previous, tracker.model) \
+                        if k + 1 < len(order) else None
+                if not bad:
+                    result = tracker.search(sight, t_start)
+                    if lookahead:  # its load and sighting overlapped the frame before: the step's wall time
+                        result.timing["total"] = time.perf_counter() - t_start
                 if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
                     writer.set_attributes(tracker.hand_attributes())
                     tracker.hand_changed = False
