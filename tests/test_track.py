@@ -107,6 +107,9 @@ def test_a_synthetic_sequence_is_tracked_with_a_bounded_error(session, full):
     assert cfg == Config().override({"tracking.workers": 1}).to_dict()
     assert p.attrs["session"] == str(session) and json.loads(p.attrs["hand_model"])
     assert all(np.all(p.timing[s] >= 0) for s in STAGES) and np.all(p.timing["render"] > 0)
+    # each row's stage times are its own frame's: the forward search's stages lie inside its total
+    forward = p.timing["total"] - p.timing["backward"]
+    assert np.all(p.timing["render"] + p.timing["objective"] + p.timing["optimise"] <= forward)
 
 
 def test_the_landmark_networks_answer_is_stored_beside_each_row(session, full):
@@ -291,18 +294,72 @@ def test_resume_of_a_complete_file_adds_nothing(session, full, tmp_path):
     assert_same_rows(read_poses(full), read_poses(copy))
 
 
+# --- tracking.lookahead: the next frame seen in a second thread ------------------------------------------
+
+@pytest.fixture(scope="module")
+def lookahead(session, long_window2) -> tuple[Path, Path, Path, Path]:
+    """A configuration with tracking.lookahead and a 2-frame backward window; the 16-frame session's run with
+    it; a copy of the 6-frame session with a frame without a hand (1) and one that does not decode (3), and
+    its run with it."""
+    config = session.parent / "lookahead.toml"
+    config.write_text("[tracking]\nbackward_frames = 2\nlookahead = true\n")
+    out = session.parent / "wave16-lookahead.h5"
+    assert main(["-q", "track", str(long_window2[0]), "-o", str(out), "--workers", "1", "--config", str(config)]) == 0
+    broken = _broken_copy(session, session.parent / "broken-lookahead")
+    broken_out = session.parent / "broken-lookahead.h5"
+    assert main(["-q", "track", str(broken), "-o", str(broken_out), "--workers", "1", "--config", str(config)]) == 0
+    return config, out, broken, broken_out
+
+
+def test_lookahead_tracks_with_a_bounded_error(long_window2, lookahead):
+    """Seeing each frame from the pose one frame older still tracks the waving hand, every frame."""
+    out = read_poses(lookahead[1])
+    assert (out.status[1:] == 0).all()
+    truth = read_ground_truth(long_window2[0] / "ground_truth.h5")
+    assert 1000 * np.linalg.norm(out.keypoints - truth.keypoints, axis=2).mean() < 12.0
+
+
+@pytest.mark.parametrize("k", [3, 12])
+def test_lookahead_resumes_to_the_rows_of_an_uninterrupted_run(long_window2, lookahead, tmp_path, k):
+    """A file cut to its first k rows and resumed with tracking.lookahead gives the uninterrupted rows: the
+    frame after the last row is seen from the pose before it, as it was then."""
+    config, full = lookahead[:2]
+    done = read_poses(full)
+    cut = _first_rows(done, k, tmp_path / f"first{k}.h5")
+    assert main(["-q", "track", str(long_window2[0]), "-o", str(cut), "--workers", "1", "--resume",
+                 "--config", str(config)]) == 0
+    assert_same_rows(done, read_poses(cut))
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_lookahead_resumes_after_a_frame_without_a_hand_or_a_bad_frame(lookahead, tmp_path, k):
+    """Cut after the frame without a hand (k = 2), the frame after it (3) or the bad frame (4): the rows
+    of the uninterrupted run, whose statuses are those without lookahead."""
+    config, _, broken, full = lookahead
+    done = read_poses(full)
+    assert done.status.tolist() == [2, 1, 2, 3, 2, 0]
+    cut = _first_rows(done, k, tmp_path / f"first{k}.h5")
+    assert main(["-q", "track", str(broken), "-o", str(cut), "--workers", "1", "--resume",
+                 "--config", str(config)]) == 0
+    assert_same_rows(done, read_poses(cut))
+
+
 # --- frames without a hand, unreadable frames -----------------------------------------------------------
 
-def test_frames_without_a_hand_and_bad_frames_get_their_status_rows(session, tmp_path, capsys):
-    broken = tmp_path / "broken"
+def _broken_copy(session: Path, broken: Path) -> Path:
+    """A copy of ``session`` whose frame 1 is a plain blue-grey wall 2.5 m away (no skin and no hand in depth
+    anywhere) and whose frame 3's depth PNG does not decode."""
     shutil.copytree(session, broken)
-    # frame 1: a plain blue-grey wall 2.5 m away, no skin and no hand in depth anywhere; frame 3: a depth
-    # PNG that does not decode
     ok, png = cv2.imencode(".png", np.full((240, 320, 3), (150, 90, 60), np.uint8))  # BGR
     (broken / "rgb" / "000001.png").write_bytes(png.tobytes())
     ok, png = cv2.imencode(".png", np.full((240, 320), 2500, np.uint16))
     (broken / "depth" / "000001.png").write_bytes(png.tobytes())
     (broken / "depth" / "000003.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
+    return broken
+
+
+def test_frames_without_a_hand_and_bad_frames_get_their_status_rows(session, tmp_path, capsys):
+    broken = _broken_copy(session, tmp_path / "broken")
     out = tmp_path / "broken.h5"
     assert main(["-q", "track", str(broken), "-o", str(out), "--workers", "1", "--end", "5"]) == 0
     assert "bad frame 3" in capsys.readouterr().err

@@ -456,6 +456,7 @@ class Tracker:
         """The pose of the frame seen in ``sight`` (:meth:`sight`, after :meth:`learn`), searched from the
         previous pose; ``t_start``: when the frame's work began (its ``total`` time; default now)."""
         t_start = time.perf_counter() if t_start is None else t_start
+        self.evaluator.clock.reset()
         timing = dict(sight.timing)
         self.last_observation = self.last_sighting = None
         if not sight.observation.hand_found:
