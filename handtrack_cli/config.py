@@ -247,10 +247,10 @@ class TrackingConfig:
                              default=1)
     prefetch: bool = _doc("read (decode) the next frame's files in a second thread while this frame is tracked; "
                           "the same rows as false", default=True)
-    lookahead: bool = _doc("see frame k + 1 (isolate the hand, run the landmark network) in a second thread "
-                           "while frame k is searched, from the pose frame k is searched from (one frame older); "
-                           "other rows than false, as deterministic, resumable to the bit (bench track)",
-                           default=False)
+    lookahead: bool = _doc("isolate the hand of frame k + 1 in a second thread while frame k is searched, around "
+                           "the pose frame k's search starts from (one frame older; its landmarks are still found "
+                           "after that search, from frame k's pose): other rows than false, as deterministic and "
+                           "resumable to the bit (bench track)", default=False)
     predict_motion: bool = _doc("also seed half the swarm around a constant-velocity prediction from the last "
                                 "two frames (beyond the thesis)", default=True)
     forearm_cut: bool = _doc("drop the observation beyond the previous pose's wrist, along the hand's axis (a bare "

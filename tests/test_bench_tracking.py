@@ -29,3 +29,4 @@ def test_a_tracked_sequence_reports_its_speed_after_the_start_up(tmp_path):
     table = tracking_markdown({"machine": {}, "backend": "osmesa", "sequence": seq.name, "frames": 8,
                                "runs": [run.to_dict()]})
     assert "after start-up frames/s (N)" in table and f"({run.startup_frames}) |" in table
+    assert "| look-ahead |" in table and f"| {'on' if run.lookahead else 'off'} |" in table

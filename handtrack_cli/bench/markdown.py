@@ -27,17 +27,21 @@ def tracking_markdown(result: dict) -> str:
              "first (initialisation) frame excluded; ms per frame per stage. *Backward*: the start-up's "
              "backward pass (`tracking.backward_frames`) spread over the frames; *forward*: frames/s without it; "
              "*after start-up*: the forward pass over the frames after the start-up (the first frame and those "
-             "the hand's side and size were learned on, frames 0 to N - 1), the speed a long recording approaches.",
+             "the hand's side and size were learned on, frames 0 to N - 1), the speed a long recording approaches. "
+             "*Look-ahead* (`tracking.lookahead`): the next frame's segment and landmark network stages run in a "
+             "second thread during this frame's search, so those stages overlap the others and the stages add up "
+             "to more than the total.",
              "",
-             "| budget | workers | frames/s | forward frames/s | after start-up frames/s (N) | mean error (mm) | "
-             "total | backward | render | objective | kinematics | optimise | segment (pre+skin+isolate) | "
-             "landmarks |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| budget | workers | look-ahead | frames/s | forward frames/s | after start-up frames/s (N) | "
+             "mean error (mm) | total | backward | render | objective | kinematics | optimise | "
+             "segment (pre+skin+isolate) | landmarks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["runs"]:
         s = r["stage_ms"]
         seg = s.get("preprocess", 0) + s.get("skin", 0) + s.get("isolate", 0)
         forward = s.get("total", 0) - s.get("backward", 0)
-        lines.append(f"| {_budget_label(r['budget'])} | {r['workers']} | {r['fps']:.2f} | "
+        lines.append(f"| {_budget_label(r['budget'])} | {r['workers']} | {'on' if r.get('lookahead') else 'off'} | "
+                     f"{r['fps']:.2f} | "
                      f"{1000.0 / forward if forward > 0 else 0.0:.2f} | {_fmt(r.get('after_startup_fps'), 2)} "
                      f"({r.get('startup_frames', 1)}) | {_fmt(r['mean_mm'])} | "
                      f"{s.get('total', 0):.1f} | {s.get('backward', 0):.1f} | {s.get('render', 0):.1f} | "

@@ -50,6 +50,7 @@ class Run:
     stage_ms: dict[str, float]
     startup_frames: int = 1  # the start-up: frames up to the last one the hand was learned on (side, size)
     after_startup_fps: float | None = None  # the forward pass over the frames after it (a long recording's speed)
+    lookahead: bool = False  # tracking.lookahead: the next frame seen in a second thread
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -88,7 +89,7 @@ def track_and_score(session_dir: Path, cfg: Config, motion: str = "", seed: int 
     return Run(motion=motion, seed=seed, hand_scale=hand_scale, budget=budget, workers=cfg.tracking.workers,
                frames=len(results), mean_mm=ev.mean_mm, fingertip_mean_mm=ev.fingertip_mean_mm,
                success_20mm=curve.get(20.0), fps=1000.0 / stage_ms["total"] if stage_ms.get("total") else 0.0,
-               stage_ms=stage_ms, startup_frames=startup,
+               stage_ms=stage_ms, startup_frames=startup, lookahead=cfg.tracking.lookahead,
                after_startup_fps=1.0 / float(np.mean(after)) if after and np.mean(after) > 0 else None)
 
 
@@ -110,16 +111,19 @@ def _budget_config(base: Config, budget: str, workers: int, hand_scale: float = 
 
 
 def benchmark_tracking(root: Path, budgets=("default", "reference"), workers=(1, 2), frames: int = 40,
-                       base: Config | None = None, progress=None) -> dict:
-    """Frames per second and per-stage ms of the tracker for each budget x worker count (one run)."""
+                       base: Config | None = None, progress=None, lookaheads=(None,)) -> dict:
+    """Frames per second and per-stage ms of the tracker for each budget x worker count x look-ahead
+    (``tracking.lookahead``; None: as ``base`` has it) (one run)."""
     from .stages import machine_description
 
     base = base or Config()
     seq = make_sequence(root, "wave", 11, 1.0, frames)
     runs = []
-    combos = [(b, w) for b in budgets for w in workers]
-    for b, w in progress(combos) if progress else combos:
-        runs.append(track_and_score(seq, _budget_config(base, b, w), "wave", 11, 1.0, b).to_dict())
+    combos = [(b, w, a) for b in budgets for w in workers for a in lookaheads]
+    for b, w, a in progress(combos) if progress else combos:
+        cfg = _budget_config(base, b, w)
+        cfg = cfg if a is None else cfg.override({"tracking.lookahead": bool(a)})
+        runs.append(track_and_score(seq, cfg, "wave", 11, 1.0, b).to_dict())
     return {"machine": machine_description(), "backend": base.render.backend, "sequence": str(seq.name),
             "frames": frames, "runs": runs}
 

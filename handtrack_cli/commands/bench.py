@@ -162,16 +162,19 @@ def _machine_line() -> str:
               default=("default", "reference"), show_default=True, help="Budgets to measure (repeatable).")
 @click.option("--workers", "workers", type=click.IntRange(1, 16), multiple=True, default=(1, 2), show_default=True,
               help="Render process counts to measure (repeatable).")
+@click.option("--lookahead", "lookaheads", type=click.Choice(["on", "off"]), multiple=True, default=("on", "off"),
+              show_default=True, help="tracking.lookahead settings to measure (repeatable).")
 @workdir_option
 @config_option
 @json_option
 @markdown_option
-def bench_track(frames, budgets, workers, workdir, config_path, as_json, markdown):
-    """Whole tracker: frames per second and per-stage ms per budget and worker count, in one run."""
+def bench_track(frames, budgets, workers, lookaheads, workdir, config_path, as_json, markdown):
+    """Whole tracker: frames per second and per-stage ms per budget, worker count and look-ahead, in one run."""
     cfg = build_config(config_path)
-    r = benchmarks.benchmark_tracking(_workdir(workdir), budgets, workers, frames, cfg,
-                                      progress=lambda it: progress(it, total=len(budgets) * len(workers),
-                                                                   desc="runs", unit="run"))
+    settings = tuple(a == "on" for a in lookaheads)
+    r = benchmarks.benchmark_tracking(_workdir(workdir), budgets, workers, frames, cfg, lookaheads=settings,
+                                      progress=lambda it: progress(it, total=len(budgets) * len(workers) * len(
+                                          settings), desc="runs", unit="run"))
     _publish(r, benchmarks.tracking_markdown(r), as_json, markdown, "track", "Tracking speed (`handtrack bench track`)")
 
 
@@ -380,8 +383,8 @@ def bench_all(ctx, markdown):
     """Every speed benchmark (render, kinematics, segment, track) into one Markdown file (`make bench`)."""
     ctx.invoke(bench_kinematics, particles=(16, 64, 256), as_json=False, markdown=markdown)
     ctx.invoke(bench_segment, frames=40, repeats=3, workdir=None, as_json=False, markdown=markdown)
-    ctx.invoke(bench_track, frames=40, budgets=("default", "reference"), workers=(1, 2), workdir=None,
-               config_path=None, as_json=False, markdown=markdown)
+    ctx.invoke(bench_track, frames=40, budgets=("default", "reference"), workers=(1, 2), lookaheads=("on", "off"),
+               workdir=None, config_path=None, as_json=False, markdown=markdown)
     ctx.invoke(bench_render, gl="both", tile=None, passes=20, as_json=False, config_path=None, markdown=markdown)
 
 

@@ -26,7 +26,7 @@ import logging
 import multiprocessing as mp
 import time
 from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor, wait
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,7 +112,7 @@ class Sighting:
     """What the tracker saw of one frame before its search (:meth:`Tracker.sight`): ``observation`` the
     frame's :class:`Observation` as isolated (before the forearm cut, which depends on the previous pose),
     ``landmarks`` the network's answer (None: no landmark stage, or no hand found), ``colour`` whether the
-    frame had colour; ``timing`` the seconds of its stages (load, preprocess, skin, isolate, landmarks: the
+    frame had colour; ``timing`` the seconds of its stages (load, preprocess, skin, isolate; landmarks: the
     network, not the inverse kinematics); ``skin_state`` the adapted skin colour after it
     (:meth:`Tracker.skin_state`). A backward pass (:meth:`Tracker.track_backward`) searches these again
     rather than observing the frames twice; holding one costs about 2 MB at 640x480 (the S_O, D_O, skin
@@ -418,33 +418,37 @@ class Tracker:
         self.learn(sight)
         return self.search(sight, t_start)
 
-    def sight(self, frame: Frame, load_s: float = 0.0, previous: np.ndarray | None | str = "previous",
-              model: HandModel | None = None) -> Sighting:
-        """What is seen of ``frame`` before its search: the observation isolated around ``previous`` (23,)
-        (default: the previous frame's pose; None: none) and the landmarks cropped from its keypoints with
-        ``model`` (default: the tracker's). It touches only the segmenter's and the landmark stage's own
-        state (the adapted skin, the last landmarks), so with ``tracking.lookahead`` it runs in a second
-        thread, in frame order, while the frame before is searched."""
-        previous = self.previous if isinstance(previous, str) else previous
-        model = model or self.model
+    def sight(self, frame: Frame, load_s: float = 0.0) -> Sighting:
+        """What is seen of ``frame`` before its search, from the previous frame's pose: :meth:`isolate`, then
+        :meth:`find_landmarks`."""
+        return self.find_landmarks(frame, self.isolate(frame, load_s, self.previous, self.model))
+
+    def isolate(self, frame: Frame, load_s: float, previous: np.ndarray | None, model: HandModel) -> Sighting:
+        """The hand of ``frame`` isolated (:class:`~handtrack_cli.observe.Segmenter`) around the pose ``previous``
+        (23,) (None: none) of ``model``, without landmarks. It touches only the segmenter's own state (the
+        adapted skin colour), so with ``tracking.lookahead`` it runs in a second thread, in frame order,
+        while the frame before is searched."""
         prev_kp = None if previous is None else model.forward(previous).keypoints[0]
         obs = self.segmenter.observe(frame, self.intrinsics, None if prev_kp is None else self.hand_centre(prev_kp),
                                      None if previous is None else float(finger_curl(previous)))
-        timing = {"load": load_s, **obs.timing}
-        flm = None
-        if self.landmarks is not None:
-            if not obs.hand_found:
-                self.landmarks.reset()
-            else:
-                t_landmarks = time.perf_counter()
-                # the crop: the previous pose's projected keypoints (stored in poses.h5, so a resumed run
-                # crops as an uninterrupted one), else the blob
-                hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
-                if hint is None:  # (never the stage's last landmarks: a look-ahead sees from an older pose,
-                    self.landmarks.reset()  # and a resumed run could not crop from them again)
-                flm = self.landmarks.observe(frame.rgb, frame.depth, obs.mask, model.hand_length_m(), hint)
-                timing["landmarks"] = time.perf_counter() - t_landmarks
-        return Sighting(frame.index, obs, flm, frame.rgb is not None, timing, self.skin_state())
+        return Sighting(frame.index, obs, None, frame.rgb is not None, {"load": load_s, **obs.timing},
+                        self.skin_state())
+
+    def find_landmarks(self, frame: Frame, sight: Sighting) -> Sighting:
+        """``sight`` (:meth:`isolate` of ``frame``) with the landmark network's answer on a crop from the
+        previous frame's pose (its projected keypoints: stored in poses.h5, so a resumed run crops as an
+        uninterrupted one; without one, from the blob)."""
+        if self.landmarks is None:
+            return sight
+        if not sight.observation.hand_found:
+            self.landmarks.reset()
+            return sight
+        t_landmarks = time.perf_counter()
+        prev_kp = self._previous_keypoints()
+        hint = None if prev_kp is None else self.intrinsics.project(prev_kp)
+        flm = self.landmarks.observe(frame.rgb, frame.depth, sight.observation.mask, self.model.hand_length_m(), hint)
+        return dataclasses.replace(sight, landmarks=flm,
+                                   timing={**sight.timing, "landmarks": time.perf_counter() - t_landmarks})
 
     def learn(self, sight: Sighting) -> None:
         """What a frame's confident landmarks tell of the hand (handedness, scale: :meth:`_learn_hand`);
@@ -903,7 +907,7 @@ def plan_resume(done: Poses, track_again: bool = True) -> ResumePlan:
 
 
 def lookahead_pose(done: Poses) -> np.ndarray | None:
-    """With ``tracking.lookahead``, the pose (23,) the frame after the rows ``done`` is seen from: the one
+    """With ``tracking.lookahead``, the pose (23,) the frame after the rows ``done`` is isolated around: the one
     carried into the last row's search, i.e. the row before it when tracked or re-initialised and the last
     row is not a bad frame (which forgets the pose before its search); else None."""
     carried = (STATUS_TRACKED, STATUS_REINITIALISED)
@@ -941,11 +945,11 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     the S_O its swarm fitted. With ``tracking.backward_frames``, the rows
     from each (re-)initialisation on are searched again backwards
     (:meth:`Tracker.track_backward`, on what the forward pass saw of their
-    frames) before they are written. With ``tracking.lookahead``, frame k + 1 is read and seen
-    (:meth:`Tracker.sight`: isolated, its landmarks found) in a second thread while frame k is searched,
-    from the pose carried into frame k's search (one frame older than without it); a row's ``total`` is
-    then its step's wall time, and its stage times overlap. Returns the results (also when interrupted:
-    what was written).
+    frames) before they are written. With ``tracking.lookahead``, frame k + 1 is read and its hand isolated
+    (:meth:`Tracker.isolate`) in a second thread while frame k is searched, around the pose frame k's search
+    starts from (one frame older than without it); its landmarks are found after that search, as without it.
+    A row's ``total`` is then its step's wall time, which its load and isolation times overlap. Returns the
+    results (also when interrupted: what was written).
     """
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
@@ -974,8 +978,6 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     def release(anchor: np.ndarray | None) -> None:
         """The held rows tracked backwards from ``anchor`` (the pose of the frame after them; None: from the
         last held row's, which is written as it is), then written."""
-        if ahead is not None:  # the backward pass resets the landmark stage, which the look-ahead thread uses
-            wait([ahead])
         rows, tail = held[:], []
         held.clear()
         if anchor is None and rows:
@@ -985,33 +987,35 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
             emit(result, observation)
 
     # tracking.prefetch: frame k + 1 is read in a second thread while frame k is tracked; a frame's load time
-    # is then what its reading added to the frame (the wait for it). tracking.lookahead: it is also seen there.
+    # is then what its reading added to the frame (the wait for it). tracking.lookahead: also isolated there.
     lookahead = cfg.tracking.lookahead
     loader = ThreadPoolExecutor(1, "handtrack-load") if cfg.tracking.prefetch or lookahead else None
     ahead: Future | None = None
     state = tuple(resume or ())
-    seen_from = state[4] if len(state) > 4 else None  # the pose the first frame is seen from, with lookahead
+    seen_from = state[4] if len(state) > 4 else None  # the pose the first frame is isolated around, with lookahead
 
-    def seen(index: int, previous: np.ndarray | None, model) -> tuple[Sighting | BadFrame, float]:
-        """Frame ``index`` read and seen from ``previous`` with ``model`` (the look-ahead thread's work)."""
+    def isolated(index: int, previous: np.ndarray | None, model) -> tuple[Frame | BadFrame, Sighting | None, float]:
+        """Frame ``index`` read and its hand isolated around ``previous`` of ``model`` (the look-ahead thread's
+        work): (the frame or the BadFrame, the :meth:`Tracker.isolate` sighting or None, the read's seconds)."""
         t_load = time.perf_counter()
         item = _read_frame(session, index)
         load_s = time.perf_counter() - t_load
-        return (item if isinstance(item, BadFrame) else tracker.sight(item, load_s, previous, model)), load_s
+        return item, None if isinstance(item, BadFrame) else tracker.isolate(item, load_s, previous, model), load_s
 
     try:
         tracker.resume_from(*(state[:4] or (None,)))
         it = progress(order) if progress else order
         if lookahead and order:
-            ahead = loader.submit(seen, order[0], None if seen_from is None else np.asarray(seen_from, np.float32),
-                                  tracker.model)
+            ahead = loader.submit(isolated, order[0],
+                                  None if seen_from is None else np.asarray(seen_from, np.float32), tracker.model)
         with interrupts:
             for k, i in enumerate(it):
                 interrupts.check()
                 t_load = time.perf_counter()
                 if lookahead:
-                    sight, load_s = ahead.result()
+                    frame, sight, load_s = ahead.result()
                     t_start = t_load
+                    sight = frame if sight is None else tracker.find_landmarks(frame, sight)
                 else:
                     item = ahead.result() if ahead is not None else _read_frame(session, i)
                     load_s = time.perf_counter() - t_load
@@ -1028,12 +1032,12 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                         on_bad_frame(sight)
                 else:
                     tracker.learn(sight)
-                if lookahead:  # the next frame is seen from the pose this frame is searched from
-                    ahead = loader.submit(seen, order[k + 1], tracker.previous, tracker.model) \
+                if lookahead:  # the next frame is isolated around the pose this frame is searched from
+                    ahead = loader.submit(isolated, order[k + 1], tracker.previous, tracker.model) \
                         if k + 1 < len(order) else None
                 if not bad:
                     result = tracker.search(sight, t_start)
-                    if lookahead:  # its load and sighting overlapped the frame before: the step's wall time
+                    if lookahead:  # its load and isolation overlapped the frame before: the step's wall time
                         result.timing["total"] = time.perf_counter() - t_start
                 if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
                     writer.set_attributes(tracker.hand_attributes())
