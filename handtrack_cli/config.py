@@ -247,10 +247,10 @@ class TrackingConfig:
                              default=1)
     prefetch: bool = _doc("read (decode) the next frame's files in a second thread while this frame is tracked; "
                           "the same rows as false", default=True)
-    lookahead: bool = _doc("isolate the hand of frame k + 1 in a second thread while frame k is searched, around "
-                           "the pose frame k's search starts from (one frame older; its landmarks are still found "
-                           "after that search, from frame k's pose): other rows than false, as deterministic and "
-                           "resumable to the bit (bench track)", default=False)
+    lookahead: bool = _doc("isolate frame k + 1's hand in a second thread while frame k is searched, around "
+                           "the pose frame k starts from (its landmarks still come after); other rows, as "
+                           "resumable (robust suite 8.07 mm against 8.03; 1.2x frames/s, bench track)",
+                           default=True)
     predict_motion: bool = _doc("also seed half the swarm around a constant-velocity prediction from the last "
                                 "two frames (beyond the thesis)", default=True)
     forearm_cut: bool = _doc("drop the observation beyond the previous pose's wrist, along the hand's axis (a bare "
@@ -290,7 +290,7 @@ class LandmarksConfig:
 
     enabled: bool = _doc("run the landmark network; false = the thesis's tracker as before (bit for bit with "
                          "segment.isolation = skin, adapt.enabled = false, render.raycast = false, tracking.forearm_cut_m = 0.005, "
-                         "tracking.backward_frames = 0)",
+                         "tracking.backward_frames = 0, tracking.lookahead = false)",
                          default=True)
     model_dir: str = _doc("directory of hand_landmark_full.tflite; empty = $HANDTRACK_MODEL_DIR, else "
                           "~/.cache/handtrack/models (`handtrack landmarks fetch`)", default="")

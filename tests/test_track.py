@@ -150,14 +150,16 @@ def test_two_render_workers_give_the_rows_of_one(session, full_window2, short_wi
     assert b.score == pytest.approx(a.score[:3], abs=0.01)
 
 
-def test_reading_ahead_changes_no_row(session, full, tmp_path):
-    """With tracking.prefetch off (every frame read in turn, in one thread) the rows are those of the default
-    run, which reads the next frame in a second thread."""
-    sequential = tmp_path / "sequential.toml"
-    sequential.write_text("[tracking]\nprefetch = false\n")
-    out = tmp_path / "sequential.h5"
-    assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--config", str(sequential)]) == 0
-    assert_same_rows(read_poses(full), read_poses(out))
+def test_reading_ahead_changes_no_row(session, tmp_path):
+    """Without the look-ahead, tracking.prefetch off (every frame read in turn, in one thread) gives the rows
+    of a run that reads the next frame in a second thread."""
+    rows = []
+    for prefetch in ("true", "false"):
+        config, out = tmp_path / f"prefetch-{prefetch}.toml", tmp_path / f"prefetch-{prefetch}.h5"
+        config.write_text(f"[tracking]\nlookahead = false\nprefetch = {prefetch}\n")
+        assert main(["-q", "track", str(session), "-o", str(out), "--workers", "1", "--config", str(config)]) == 0
+        rows.append(read_poses(out))
+    assert_same_rows(*rows)
 
 
 def test_save_swarm_stores_the_last_generation_best_first(session, full_window2, short_window, tmp_path):

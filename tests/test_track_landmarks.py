@@ -34,10 +34,11 @@ def test_landmarks_off_gives_the_rows_of_the_tracker_before_landmarks(tmp_path):
     out = tmp_path / "off.h5"
     # the observation and rendering as they were then too: skin blobs, no adaptation (issue 15 made depth-first
     # the default), meshes (0.4.0 made ray-casting the default), the forearm cut 5 mm beyond the wrist (0.5.0
-    # moved it 1 cm inside the palm for an open hand), no backward pass over the start (0.8.0)
+    # moved it 1 cm inside the palm for an open hand), no backward pass over the start (0.8.0), each frame
+    # isolated around the previous frame's pose (0.10.6 isolates it during the frame before's search)
     before_15 = tmp_path / "skin_isolation.toml"
     before_15.write_text('[segment]\nisolation = "skin"\n\n[adapt]\nenabled = false\n\n[render]\nraycast = false\n'
-                         '\n[tracking]\nforearm_cut_m = 0.005\nbackward_frames = 0\n')
+                         '\n[tracking]\nforearm_cut_m = 0.005\nbackward_frames = 0\nlookahead = false\n')
     r = _handtrack("-q", "track", EXAMPLE, "-o", out, "--end", 10, "--workers", 1, "--landmarks", "off",
                    "--config", before_15,
                    env={"HANDTRACK_MODEL_DIR": str(tmp_path / "no-models")})  # off needs no model file
