@@ -8,7 +8,6 @@ options and turns user errors into one line on stderr (traceback only with
 
 from __future__ import annotations
 
-import ctypes
 import importlib
 import logging
 import pkgutil
@@ -21,6 +20,7 @@ import click
 
 from . import __version__, commands
 from .errors import HandtrackError
+from .interrupts import wrapped_interrupt
 
 log = logging.getLogger("handtrack")
 
@@ -107,19 +107,12 @@ def _main(args: list[str], verbose: bool) -> int:
         where = f"{e.filename}: " if getattr(e, "filename", None) else ""
         click.echo(f"handtrack: error: {where}{e.strerror or e}", err=True)
         return 2
-    except ctypes.ArgumentError as e:
-        if _is_interrupt(e):  # Ctrl-C landed while ctypes converted an OpenGL call's argument (interrupts.py)
+    except Exception as e:
+        if wrapped_interrupt(e):  # Ctrl-C landed while ctypes converted an OpenGL call's argument (interrupts.py)
             click.echo("handtrack: interrupted", err=True)
             return 130
         return _internal_error(e, verbose)
-    except Exception as e:
-        return _internal_error(e, verbose)
     return 0
-
-
-def _is_interrupt(e: ctypes.ArgumentError) -> bool:
-    """Whether ctypes wrapped a KeyboardInterrupt (its message: ``argument N: KeyboardInterrupt: ...``)."""
-    return any(str(a).split(": ")[1:2] == ["KeyboardInterrupt"] for a in e.args)
 
 
 def _internal_error(e: Exception, verbose: bool) -> int:

@@ -8,33 +8,47 @@ into ``ctypes.ArgumentError: argument 1: KeyboardInterrupt:``, which no
 ``except KeyboardInterrupt`` catches: ``track`` interrupted by SIGTERM in CI
 once said "internal error" instead of keeping its rows and exiting 130.
 
-:class:`DeferredInterrupts` replaces those handlers by ones that only note
-the signal; the work asks :meth:`DeferredInterrupts.check` at its own safe
-points (the tracker after each frame's row is written) and the
-KeyboardInterrupt is raised there, from plain Python. A second signal while
-one is pending is raised at once: a user who presses Ctrl-C twice wants out
-now. Outside the main thread (where Python runs no handlers) it does nothing.
+:class:`DeferredInterrupts` replaces the handlers by ones that only note the
+signal; the work asks :meth:`DeferredInterrupts.check` at its own safe
+points (the tracker at the top of each frame and after each row is
+written), and the handler that was there before runs there, from plain
+Python (the default ones raise KeyboardInterrupt). A second signal while
+one is pending runs it at once: a user who presses Ctrl-C twice wants out
+now. Outside the main thread (where Python runs no handlers) it does
+nothing. :func:`wrapped_interrupt` recognises a KeyboardInterrupt that
+ctypes wrapped all the same (a second Ctrl-C inside an OpenGL call).
 """
 
 from __future__ import annotations
 
+import ctypes
 import signal
 import threading
 
-#: The signals held back, where their handler is Python's (raises KeyboardInterrupt).
+#: The signals held back, where their handler is a Python function (SIG_DFL and SIG_IGN are left alone).
 DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
+def wrapped_interrupt(e: BaseException) -> bool:
+    """Whether ``e`` is a KeyboardInterrupt that ctypes wrapped while converting a foreign call's argument
+    (``ArgumentError``, message ``argument N: KeyboardInterrupt: ...``)."""
+    return isinstance(e, ctypes.ArgumentError) and any(
+        str(a).split(": ")[1:2] == ["KeyboardInterrupt"] for a in e.args)
+
+
 class DeferredInterrupts:
-    """A context in which SIGINT and SIGTERM are raised as KeyboardInterrupt only at :meth:`check`.
+    """A context in which SIGINT's and SIGTERM's Python handlers run only at :meth:`check`.
 
     A signal whose handler is not a Python callable (``SIG_DFL``: SIGTERM
-    kills a library caller's process as before; ``SIG_IGN``) is left alone.
-    A signal still pending when the context ends is raised on leaving it.
+    ends a library caller's process as before; ``SIG_IGN``) is left alone.
+    On leaving the context a pending signal's handler runs; when the block
+    ends in an exception meanwhile (a render worker that the same Ctrl-C
+    stopped, a KeyboardInterrupt that ctypes wrapped), it runs from that
+    exception, so the interrupt is what propagates, the exception its context.
     """
 
     def __init__(self):
-        self.pending: list[int] = []
+        self.pending: list[tuple[int, object]] = []
         self._previous: dict[int, object] = {}
 
     def __enter__(self) -> DeferredInterrupts:
@@ -46,20 +60,26 @@ class DeferredInterrupts:
         return self
 
     def _note(self, signum, frame) -> None:
-        if self.pending:
-            self.pending.clear()
-            raise KeyboardInterrupt
-        self.pending.append(signum)
+        self.pending.append((signum, frame))
+        if len(self.pending) > 1:
+            self.check()
 
     def check(self) -> None:
-        """Raise KeyboardInterrupt if a signal came since the last check."""
+        """Run the handler of the signal that came since the last check (the default ones raise
+        KeyboardInterrupt)."""
         if self.pending:
+            signum, frame = self.pending[0]
             self.pending.clear()
-            raise KeyboardInterrupt
+            self._previous[signum](signum, frame)
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        pending = self.pending[:1]
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
-        self._previous.clear()
-        if exc_type is None:
-            self.check()
+        previous, self._previous = self._previous, {}
+        self.pending.clear()
+        if exc is not None and wrapped_interrupt(exc):
+            raise KeyboardInterrupt from exc
+        if pending and not isinstance(exc, KeyboardInterrupt):
+            signum, frame = pending[0]
+            previous[signum](signum, frame)

@@ -8,15 +8,14 @@ import signal
 
 import pytest
 
-from handtrack_cli.cli import _is_interrupt
-from handtrack_cli.interrupts import DeferredInterrupts
+from handtrack_cli.interrupts import DeferredInterrupts, wrapped_interrupt
 
 
 def test_a_signal_is_raised_at_the_check_not_where_it_lands():
     """SIGINT inside the context is noted, and raised as KeyboardInterrupt by the next check."""
     with DeferredInterrupts() as interrupts:
         os.kill(os.getpid(), signal.SIGINT)
-        assert interrupts.pending == [signal.SIGINT]
+        assert [signum for signum, _ in interrupts.pending] == [signal.SIGINT]
         with pytest.raises(KeyboardInterrupt):
             interrupts.check()
         interrupts.check()  # raised once only
@@ -48,6 +47,28 @@ def test_a_default_sigterm_is_left_alone():
         signal.signal(signal.SIGTERM, previous)
 
 
+def test_a_python_handler_of_the_callers_runs_at_the_check():
+    """A handler the caller installed is not replaced by a KeyboardInterrupt: it runs at the check."""
+    seen = []
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: seen.append(signum))
+    try:
+        with DeferredInterrupts() as interrupts:
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert seen == []
+            interrupts.check()
+            assert seen == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def test_an_error_while_a_signal_is_pending_becomes_the_interrupt():
+    """A render worker the same Ctrl-C stopped fails the frame: the interrupt propagates, the error its context."""
+    with pytest.raises(KeyboardInterrupt) as raised, DeferredInterrupts():
+        os.kill(os.getpid(), signal.SIGINT)
+        raise EOFError("a render worker ended")
+    assert isinstance(raised.value.__context__, EOFError)
+
+
 class _Interrupting:
     """A ctypes argument type whose conversion is interrupted, as PyOpenGL's ``from_param`` can be."""
 
@@ -62,8 +83,16 @@ def test_a_keyboard_interrupt_that_ctypes_wrapped_is_recognised():
     labs.argtypes = [_Interrupting]
     with pytest.raises(ctypes.ArgumentError) as raised:
         labs(1)
-    assert _is_interrupt(raised.value)
+    assert wrapped_interrupt(raised.value)
     labs.argtypes = [ctypes.c_long]
     with pytest.raises(ctypes.ArgumentError) as other:
         labs("one")
-    assert not _is_interrupt(other.value)
+    assert not wrapped_interrupt(other.value)
+
+
+def test_a_wrapped_interrupt_in_the_context_leaves_it_as_an_interrupt():
+    """A second Ctrl-C that ctypes wrapped inside the work comes out of the context as KeyboardInterrupt."""
+    labs = ctypes.CDLL(None).labs
+    labs.argtypes = [_Interrupting]
+    with pytest.raises(KeyboardInterrupt), DeferredInterrupts():
+        labs(1)

@@ -176,9 +176,10 @@ def test_save_swarm_stores_the_last_generation_best_first(session, full_window2,
 
 # --- interrupt and resume -----------------------------------------------------------------------------
 
-def _interrupt_after_first_rows(cmd, kw, out: Path, signum=signal.SIGINT) -> tuple[int, str]:
-    """Run ``cmd``, send ``signum`` once ``out`` has a row; the return code and stderr."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+def _interrupt_after_first_rows(cmd, kw, out: Path, signum=signal.SIGINT, group: bool = False) -> tuple[int, str]:
+    """Run ``cmd``, send ``signum`` once ``out`` has a row (``group``: to its whole process group, as a
+    terminal's Ctrl-C does); the return code and stderr."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=group, **kw)
     try:
         deadline = time.monotonic() + 120
         rows = 0
@@ -188,7 +189,10 @@ def _interrupt_after_first_rows(cmd, kw, out: Path, signum=signal.SIGINT) -> tup
                 rows = len(read_poses(out))
             except (FormatError, OSError):
                 rows = 0  # not created yet, or caught between two writes
-        proc.send_signal(signum)
+        if group:
+            os.killpg(proc.pid, signum)
+        else:
+            proc.send_signal(signum)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -222,6 +226,20 @@ def test_interrupt_then_resume_gives_the_rows_of_an_uninterrupted_run(session, f
     resumed = read_poses(out)
     assert_same_rows(read_poses(full), resumed)
     assert resumed.attrs["config"] == part.attrs["config"]
+
+
+def test_a_ctrl_c_to_the_process_group_with_two_render_workers_keeps_the_rows(session, short_window, tmp_path):
+    """A terminal's Ctrl-C reaches the second render process too: it renders on until the frame is done, and
+    the run stops with its rows kept (exit 130), not with a render error."""
+    out = tmp_path / "w2.h5"
+    cmd, kw = cli_subprocess("track", session, "-o", out, "--workers", "2", "--config", short_window)
+    for _ in range(3):  # the run may finish its last frames before the signal lands: then interrupt it again
+        out.unlink(missing_ok=True)
+        returncode, err = _interrupt_after_first_rows(cmd, kw, out, group=True)
+        if not (returncode == 0 and len(read_poses(out)) == FRAMES):
+            break
+    assert returncode == 130, err
+    assert "rows kept" in err and "render" not in err
 
 
 def _first_rows(done, k: int, path: Path, skin: bool = True) -> Path:
@@ -333,6 +351,23 @@ def test_lookahead_resumes_to_the_rows_of_an_uninterrupted_run(long_window2, loo
     assert_same_rows(done, read_poses(cut))
 
 
+def test_lookahead_resumes_right_after_the_frame_whose_search_refined_the_hand_scale(long_window2, tmp_path):
+    """The frame after the scale's refinement is isolated with the refined model in both runs (its isolation
+    waits for that search), so a file cut there resumes to the uninterrupted rows; a tight hand radius makes
+    the isolation depend on the model's hand centre."""
+    config = tmp_path / "refine.toml"
+    config.write_text("[tracking]\nbackward_frames = 0\nlookahead = true\n\n[segment]\nhand_radius_m = 0.07\n")
+    full = tmp_path / "full.h5"
+    session = long_window2[0]
+    assert main(["-q", "track", str(session), "-o", str(full), "--workers", "1", "--config", str(config)]) == 0
+    done = read_poses(full)
+    refined = json.loads(done.attrs["hand_estimate"])["scale_refined"][0]
+    cut = _first_rows(done, int(np.flatnonzero(done.frame_index == refined)[0]) + 1, tmp_path / "cut.h5")
+    assert main(["-q", "track", str(session), "-o", str(cut), "--workers", "1", "--resume",
+                 "--config", str(config)]) == 0
+    assert_same_rows(done, read_poses(cut))
+
+
 @pytest.mark.parametrize("k", [2, 3, 4])
 def test_lookahead_resumes_after_a_frame_without_a_hand_or_a_bad_frame(lookahead, tmp_path, k):
     """Cut after the frame without a hand (k = 2), the frame after it (3) or the bad frame (4): the rows
@@ -397,6 +432,21 @@ def test_resume_with_another_configuration_is_a_user_error(session, full, tmp_pa
     assert main(["track", str(session), "-o", str(copy), "--workers", "1", "--resume", "--particles", "8"]) == 2
     one_line_error(capsys, str(copy), "resume", "pso.particles")
     assert copy.read_bytes() == before  # nothing already computed is lost
+
+
+def test_resume_of_a_file_from_before_a_configuration_key_is_a_user_error(session, full, tmp_path, capsys):
+    """A file whose stored configuration lacks a key (written by an older version: tracking.lookahead) is
+    not continued with that key's new default, which would mix two ways of tracking in one file."""
+    import h5py
+
+    old = tmp_path / "old.h5"
+    shutil.copy(full, old)
+    with h5py.File(old, "r+") as f:
+        stored = json.loads(f.attrs["config"])
+        del stored["tracking"]["lookahead"]
+        f.attrs["config"] = json.dumps(stored)
+    assert main(["track", str(session), "-o", str(old), "--workers", "1", "--resume"]) == 2
+    one_line_error(capsys, str(old), "resume", "tracking.lookahead")
 
 
 def test_an_output_in_a_missing_directory_is_a_user_error(session, tmp_path, capsys):

@@ -28,8 +28,8 @@ def tracking_markdown(result: dict) -> str:
              "backward pass (`tracking.backward_frames`) spread over the frames; *forward*: frames/s without it; "
              "*after start-up*: the forward pass over the frames after the start-up (the first frame and those "
              "the hand's side and size were learned on, frames 0 to N - 1), the speed a long recording approaches. "
-             "*Look-ahead* (`tracking.lookahead`): the next frame's segment and landmark network stages run in a "
-             "second thread during this frame's search, so those stages overlap the others and the stages add up "
+             "*Look-ahead* (`tracking.lookahead`): the next frame is read and its hand isolated in a second "
+             "thread during this frame's search, so the segment stages overlap the others and the stages add up "
              "to more than the total.",
              "",
              "| budget | workers | look-ahead | frames/s | forward frames/s | after start-up frames/s (N) | "

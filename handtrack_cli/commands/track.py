@@ -72,8 +72,10 @@ def track_command(session, output, start, end, step, particles, generations, bud
     keep = state = learned = None
     if resume and path.exists():
         done = read_poses(path)
-        stored = from_dict(json.loads(done.attrs.get("config", "{}")))
-        diff = stored.differences(cfg)
+        stored = json.loads(done.attrs.get("config", "{}"))
+        from_dict(stored)  # (a stored configuration this version cannot read is an error of its own)
+        # a key the file lacks differs (a file of an older version, which behaved as that key's off)
+        diff = cfg.differences(stored)
         if diff:
             raise HandtrackError(f"cannot resume: written with another configuration ({'; '.join(diff[:3])})", path)
         # rows a backward pass changed are tracked again from its start, unless no frame is left to track

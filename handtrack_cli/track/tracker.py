@@ -24,6 +24,7 @@ import dataclasses
 import json
 import logging
 import multiprocessing as mp
+import signal
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -130,6 +131,9 @@ def _worker_main(conn, renderer: DepthRenderer, objective: Objective, blas_threa
     """A render worker: scores its share of every generation (spawned process; its BLAS held at
     ``blas_threads``, :class:`~handtrack_cli.threads.BlasThreads`)."""
     BlasThreads(blas_threads)  # for the process's life
+    # a terminal's Ctrl-C reaches the whole process group: the parent finishes its frame (interrupts.py) and
+    # closes this worker then, so it must not die under the parent's search (SIGTERM still ends it)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     obs = None
     try:
         while True:
@@ -449,6 +453,11 @@ class Tracker:
         flm = self.landmarks.observe(frame.rgb, frame.depth, sight.observation.mask, self.model.hand_length_m(), hint)
         return dataclasses.replace(sight, landmarks=flm,
                                    timing={**sight.timing, "landmarks": time.perf_counter() - t_landmarks})
+
+    @property
+    def refining_scale(self) -> bool:
+        """Whether the next forward search refines the hand's scale by the depth (and may change the model)."""
+        return self._refine_scale_pending
 
     def learn(self, sight: Sighting) -> None:
         """What a frame's confident landmarks tell of the hand (handedness, scale: :meth:`_learn_hand`);
@@ -948,8 +957,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
     frames) before they are written. With ``tracking.lookahead``, frame k + 1 is read and its hand isolated
     (:meth:`Tracker.isolate`) in a second thread while frame k is searched, around the pose frame k's search
     starts from (one frame older than without it); its landmarks are found after that search, as without it.
-    A row's ``total`` is then its step's wall time, which its load and isolation times overlap. Returns the
-    results (also when interrupted: what was written).
+    A searched row's ``total`` is then its step's wall time, which its load and isolation times overlap.
+    Returns the results (also when interrupted: what was written).
     """
     own = tracker is None
     tracker = tracker or Tracker(cfg, session.size, session.intrinsics, skin_model=skin_model)
@@ -1032,13 +1041,20 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
                         on_bad_frame(sight)
                 else:
                     tracker.learn(sight)
-                if lookahead:  # the next frame is isolated around the pose this frame is searched from
-                    ahead = loader.submit(isolated, order[k + 1], tracker.previous, tracker.model) \
+                # with lookahead the next frame is isolated around the pose this frame's search starts from, with
+                # the model as it is after this frame: during the search unless the search refines the hand's
+                # scale (once a session), which a resumed run would otherwise replay before that isolation
+                seen_from = tracker.previous
+                after = lookahead and k + 1 < len(order) and not bad and tracker.refining_scale
+                if lookahead and not after:
+                    ahead = loader.submit(isolated, order[k + 1], seen_from, tracker.model) \
                         if k + 1 < len(order) else None
                 if not bad:
                     result = tracker.search(sight, t_start)
                     if lookahead:  # its load and isolation overlapped the frame before: the step's wall time
                         result.timing["total"] = time.perf_counter() - t_start
+                if after:
+                    ahead = loader.submit(isolated, order[k + 1], seen_from, tracker.model)
                 if writer is not None and tracker.hand_changed:  # the hand learned from the data (issue 16)
                     writer.set_attributes(tracker.hand_attributes())
                     tracker.hand_changed = False
