@@ -49,14 +49,20 @@ class DeferredInterrupts:
 
     def __init__(self):
         self.pending: list[tuple[int, object]] = []
-        self._previous: dict[int, object] = {}
+        self._previous: dict[int, object] = {}  # the handlers a check runs
+        self._handlers_before: dict[int, object] = {}  # the handlers restored on leaving
 
     def __enter__(self) -> DeferredInterrupts:
         if threading.current_thread() is threading.main_thread():
             for signum in DEFERRED_SIGNALS:
                 handler = signal.getsignal(signum)
                 if callable(handler):
-                    self._previous[signum] = signal.signal(signum, self._note)
+                    self._handlers_before[signum] = signal.signal(signum, self._note)
+                    # inside another such context (a batch running a task in this process): this one's checks
+                    # run the handler that one deferred, so the task still stops at its own next row
+                    outer = getattr(handler, "__self__", None)
+                    self._previous[signum] = outer._previous[signum] if isinstance(outer, DeferredInterrupts) \
+                        and signum in outer._previous else handler
         return self
 
     def _note(self, signum, frame) -> None:
@@ -74,9 +80,10 @@ class DeferredInterrupts:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         pending = self.pending[:1]
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
         previous, self._previous = self._previous, {}
+        for signum, handler in self._handlers_before.items():
+            signal.signal(signum, handler)
+        self._handlers_before = {}
         self.pending.clear()
         if exc is not None and wrapped_interrupt(exc):
             raise KeyboardInterrupt from exc

@@ -96,3 +96,12 @@ def test_a_wrapped_interrupt_in_the_context_leaves_it_as_an_interrupt():
     labs.argtypes = [_Interrupting]
     with pytest.raises(KeyboardInterrupt), DeferredInterrupts():
         labs(1)
+
+
+def test_an_inner_context_stops_at_its_own_check():
+    """A task run inside a batch's context (both defer) is interrupted at the task's own next check."""
+    with DeferredInterrupts() as batch:
+        with pytest.raises(KeyboardInterrupt), DeferredInterrupts() as task:
+            os.kill(os.getpid(), signal.SIGINT)
+            task.check()
+        assert batch.pending == [] and signal.getsignal(signal.SIGINT) == batch._note

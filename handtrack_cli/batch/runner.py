@@ -16,6 +16,7 @@ from pathlib import Path
 
 from ..config import Config
 from ..errors import HandtrackError, Interrupted
+from ..interrupts import DeferredInterrupts
 from ..io import Session, count_rows, read_poses, utc_now
 from .execution import TaskResult, config_differences, foreign_output, summarise
 from .joining import join_chunks
@@ -192,32 +193,34 @@ def run_batch(sources: list[str], outdir: str | Path, cfg: Config, executor, chu
         by_name[t.name].chunks[t.chunk].state = RUNNING
     path = m.save(outdir)
     try:
-        for item in executor.run(tasks, on_row=on_row):
-            if item is None:
-                for t in tasks:
-                    if t.key in in_flight:
-                        rows = count_rows(t.partial)
-                        if rows is not None:
-                            in_flight[t.key] = rows
+        with DeferredInterrupts() as interrupts:  # Ctrl-C lands here, between two items, never in a callback
+            for item in executor.run(tasks, on_row=on_row):
+                interrupts.check()
+                if item is None:
+                    for t in tasks:
+                        if t.key in in_flight:
+                            rows = count_rows(t.partial)
+                            if rows is not None:
+                                in_flight[t.key] = rows
+                    show()
+                    continue
+                task, result = item
+                if result.stopped:  # (only after an interruption) the task's .part resumes on a re-run
+                    in_flight[task.key] = result.rows
+                    continue
+                _record(by_name[task.name], task, result)
+                in_flight.pop(task.key, None)
+                finished_frames += task.frames
+                if not result.error:
+                    tracked += max(0, result.rows - result.resumed_from)
+                entry = by_name[task.name]
+                if entry.state == RUNNING and all(c.state == DONE for c in entry.chunks):
+                    try:
+                        _finish_session(outdir, entry)
+                    except HandtrackError as e:
+                        entry.state, entry.error = FAILED, str(e)
                 show()
-                continue
-            task, result = item
-            if result.stopped:  # (only after an interruption) the task's .part resumes on a re-run
-                in_flight[task.key] = result.rows
-                continue
-            _record(by_name[task.name], task, result)
-            in_flight.pop(task.key, None)
-            finished_frames += task.frames
-            if not result.error:
-                tracked += max(0, result.rows - result.resumed_from)
-            entry = by_name[task.name]
-            if entry.state == RUNNING and all(c.state == DONE for c in entry.chunks):
-                try:
-                    _finish_session(outdir, entry)
-                except HandtrackError as e:
-                    entry.state, entry.error = FAILED, str(e)
-            show()
-            m.save(outdir)
+                m.save(outdir)
     except KeyboardInterrupt:
         try:
             for task, result in executor.stop():  # running tasks stop at their next row
