@@ -4,6 +4,8 @@ again backwards, on the bundled example with real rendering."""
 from __future__ import annotations
 
 import dataclasses
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +43,31 @@ def test_the_backward_pass_changes_no_row_after_its_window():
         assert np.array_equal(a.pose, b.pose) and a.score == b.score and "backward" not in b.timing
     assert all(r.timing["backward"] > 0 and r.timing["total"] > r.timing["backward"] for r in both[:4])
     assert any(not np.array_equal(a.pose, b.pose) for a, b in zip(forward[:4], both[:4]))
+
+
+@needs_model
+def test_a_ctrl_c_during_the_backward_pass_stops_it_at_its_next_search():
+    """SIGINT while the backward pass searches its first frame: the pass stops before its second search
+    (a long pass at a large budget would otherwise run to its end first)."""
+    cfg = Config().override({"tracking.workers": 1, "tracking.backward_frames": 4})
+    searched = []
+
+    class Counting(Tracker):
+        def _search(self, sight, prev_kp, timing, t_start, forward_pose=None):
+            if forward_pose is not None:  # a backward search
+                searched.append(sight.frame_index)
+                if len(searched) == 1:
+                    os.kill(os.getpid(), signal.SIGINT)
+            return super()._search(sight, prev_kp, timing, t_start, forward_pose=forward_pose)
+
+    s = Session(EXAMPLE)
+    tracker = Counting(cfg, s.size, s.intrinsics)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            track_session(s, cfg, range(8), tracker=tracker)
+    finally:
+        tracker.close()
+    assert len(searched) == 1
 
 
 @pytest.mark.parametrize("generations", [0, 4])

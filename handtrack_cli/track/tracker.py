@@ -486,8 +486,8 @@ class Tracker:
         result.skin_state = sight.skin_state
         return result
 
-    def track_backward(self, sightings: list[Sighting], forward: list[FrameResult], anchor: np.ndarray
-                       ) -> list[tuple[FrameResult, Observation | None]]:
+    def track_backward(self, sightings: list[Sighting], forward: list[FrameResult], anchor: np.ndarray,
+                       between=None) -> list[tuple[FrameResult, Observation | None]]:
         """Search the frames of ``sightings`` (in time order; what the forward pass saw of them) again from
         the last to the first, starting from ``anchor`` (23,) the pose of the frame after them; ``forward``
         their results of the forward pass, whose pose is a particle of each backward search (so the backward
@@ -498,13 +498,16 @@ class Tracker:
         search's time as ``backward`` and both in ``total``. The forward pass's state (previous poses, landmarks,
         recent scores) is left as it was; nothing is learned about the hand (handedness, scale, skin colour)
         from these frames again: the forward pass goes on as if this had not run (a resumed run does too:
-        :func:`resumable_rows`)."""
+        :func:`resumable_rows`). ``between()`` is called before each search (``track_session``: where Ctrl-C
+        lands, so it need not wait for the whole pass; the state is restored all the same)."""
         saved = (self.previous, self.before, self.last_observation, self.last_sighting, list(self._recent_f),
                  None if self.landmarks is None else self.landmarks.previous_uv)
         out: list[tuple[FrameResult, Observation | None]] = []
         try:
             self.resume_from(anchor)
             for sight, row in zip(sightings[::-1], forward[::-1]):  # every held row has a pose
+                if between is not None:
+                    between()
                 t_start = time.perf_counter()
                 self.evaluator.clock.reset()
                 if self.landmarks is not None:
@@ -991,7 +994,8 @@ def track_session(session: Session, cfg: Config, frames, writer: PosesWriter | N
         held.clear()
         if anchor is None and rows:
             anchor, tail = rows[-1][1].pose, [rows.pop()[1:]]
-        kept = tracker.track_backward([s for s, _, _ in rows], [r for _, r, _ in rows], anchor) if rows else []
+        kept = tracker.track_backward([s for s, _, _ in rows], [r for _, r, _ in rows], anchor,
+                                      between=interrupts.check) if rows else []
         for result, observation in kept + tail:
             emit(result, observation)
 
