@@ -32,10 +32,10 @@ def join_chunks(chunk_files: list[Path], chunks: list[ChunkEntry], output: str |
     attrs = {k: v for k, v in parts[0].attrs.items()
              if k in ("config", "skin_model", "hand_model", "hand_estimate", "session")}
     # each chunk learned its own hand (side, scale) from its own frames: every chunk's is kept
-    attrs["batch_chunks"] = json.dumps([{"first": c.first, "end": c.end, "tracked_from": c.tracked_from,
-                                         **{k: poses.json_attr(k) for k in ("hand_model", "hand_estimate")
-                                            if poses.json_attr(k) is not None}}
-                                        for c, poses in zip(chunks, parts)])
+    learned = [{k: v for k in ("hand_model", "hand_estimate") if (v := poses.json_attr(k)) is not None}
+               for poses in parts]
+    attrs["batch_chunks"] = json.dumps([{"first": c.first, "end": c.end, "tracked_from": c.tracked_from, **hand}
+                                        for c, hand in zip(chunks, learned)])
     part.unlink(missing_ok=True)
     rows = 0
     with PosesWriter(part, STAGES, attrs, landmarks=parts[0].landmarks_uv is not None,

@@ -72,8 +72,9 @@ def hand_options(fn):
         click.option("--landmarks", "landmarks", type=click.Choice(["on", "off"]),
                      help="The learned landmark network in the loop (landmarks.enabled; default on). off = the "
                           "tracker without it; with segment.isolation = skin, adapt.enabled = false, "
-                          "render.raycast = false, tracking.forearm_cut_m = 0.005 and tracking.backward_frames = 0 "
-                          "set too (--config), the thesis's tracker of before, bit for bit."),
+                          "render.raycast = false, tracking.forearm_cut_m = 0.005, tracking.backward_frames = 0 "
+                          "and tracking.lookahead = false set too (--config), the thesis's tracker of before, bit "
+                          "for bit."),
     ]
     for option in reversed(options):
         fn = option(fn)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import tempfile
@@ -72,7 +71,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
     keep = state = learned = None
     if resume and path.exists():
         done = read_poses(path)
-        stored = json.loads(done.attrs.get("config", "{}"))
+        stored = done.config
         from_dict(stored)  # (a stored configuration this version cannot read is an error of its own)
         # a key the file lacks differs (a file of an older version, which behaved as that key's off)
         diff = cfg.differences(stored)
