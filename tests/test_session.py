@@ -74,6 +74,40 @@ def test_a_depth_only_session_with_a_frame_missing_is_read_with_that_bad_frame(s
     assert code == 0 and [b["index"] for b in json.loads(out)["bad_frames"]] == [1]
 
 
+@pytest.mark.parametrize("streams", [("rgb", "depth"), ("depth",)])
+def test_a_session_whose_last_frame_is_missing_is_read_with_that_bad_frame(small_session, capsys, streams):
+    """The last frame gone from every stream (a recording cut short) is a bad frame, as any other."""
+    import shutil
+    if streams == ("depth",):
+        shutil.rmtree(small_session / "rgb")
+        _edit_meta(small_session, streams=["depth"])
+    for stream in streams:
+        (small_session / stream / "000002.png").unlink()
+    code, out, _ = run(["info", "--json", str(small_session)], capsys)
+    assert code == 0 and [b["index"] for b in json.loads(out)["bad_frames"]] == [2]
+    assert isinstance(list(Session(small_session).frames())[2], BadFrame)
+
+
+def test_a_session_without_any_frame_file_is_one_line_exit_2(small_session, capsys):
+    for stream in ("rgb", "depth"):
+        for f in (small_session / stream).iterdir():
+            f.unlink()
+    code, _, err = run(["info", str(small_session)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "no stream holds a frame file" in err
+
+
+def test_frames_beyond_frame_count_are_not_part_of_the_session(small_session, capsys):
+    """Files past session.json's count (a recorder killed between two of its flushes) are ignored and counted."""
+    _edit_meta(small_session, frame_count=2, timestamps_s=[0, 1])
+    assert len(Session(small_session)) == 2 and len(list(Session(small_session).frames())) == 2
+    code, out, _ = run(["info", "--json", str(small_session)], capsys)
+    data = json.loads(out)
+    assert code == 0 and data["frame_count"] == 2 and data["bad_frames"] == []
+    assert data["frames_beyond_frame_count"] == {"rgb": 1, "depth": 1}
+    code, out, _ = run(["info", str(small_session)], capsys)
+    assert code == 0 and "1 file(s) in depth/ beyond frame_count 2" in out
+
+
 def test_a_bad_first_frame_is_a_bad_frame_not_a_bad_session(small_session):
     cv2.imwrite(str(small_session / "depth" / "000000.png"), np.zeros((10, 10), np.uint16))
     frames = list(Session(small_session).frames())
@@ -108,12 +142,6 @@ def _break(case, path):
     if case == "unknown version":
         _edit_meta(path, version=7)
         return "session.json"
-    if case == "frame count mismatch":
-        _edit_meta(path, frame_count=5, timestamps_s=[0, 1, 2, 3, 4])
-        return "session.json"
-    if case == "frames beyond frame_count":
-        _edit_meta(path, frame_count=2, timestamps_s=[0, 1])
-        return "rgb"
     if case == "rgb/depth size mismatch":
         for i in range(3):
             cv2.imwrite(str(path / "depth" / f"{i:06d}.png"), np.zeros((10, 10), np.uint16))
@@ -140,8 +168,8 @@ def _break(case, path):
     raise AssertionError(case)
 
 
-BROKEN = ["no session.json", "not json", "unknown format", "unknown version", "frame count mismatch",
-          "frames beyond frame_count", "rgb/depth size mismatch", "8-bit depth", "unreadable png",
+BROKEN = ["no session.json", "not json", "unknown format", "unknown version", "rgb/depth size mismatch", "8-bit depth",
+          "unreadable png",
           "missing intrinsics", "device not a string", "timestamps not finite"]
 
 

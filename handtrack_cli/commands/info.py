@@ -25,6 +25,7 @@ def info_command(session, as_json):
             "width": s.info.width, "height": s.info.height, "fps": s.info.fps,
             "intrinsics": k.to_dict(), "streams": list(s.info.streams),
             "has_ground_truth": s.ground_truth_path.exists(),
+            "frames_beyond_frame_count": dict(s.beyond),
             **dataclasses.asdict(stats),
         })
         return
@@ -41,6 +42,9 @@ def info_command(session, as_json):
     click.echo(f"ground truth {'yes' if s.ground_truth_path.exists() else 'no'}")
     for bad in stats.bad_frames:
         click.echo(f"bad frame    {bad['index']:6d}  {bad['file']}: {bad['reason']}")
+    for stream, count in s.beyond.items():
+        if count:
+            click.echo(f"ignored      {count} file(s) in {stream}/ beyond frame_count {len(s)} (not part of the session)")
 
 
 COMMANDS = [info_command]

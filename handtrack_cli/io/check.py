@@ -275,7 +275,7 @@ def check_session(path: str | Path) -> list[str]:
     size = (keys["height"], keys["width"]) if keys["width"] and keys["height"] else None
     frames = {st: _frame_files(root / st) for st in keys["streams"] if (root / st).is_dir()}
     if n and frames and all(n - 1 not in found for found in frames.values()):
-        # (the reader's rule: session.json's count is wrong, not only frames missing)
+        # (the reader reads the session, those frames bad: session.json's count is likely wrong)
         problems.append(f"{meta_path}: frame_count is {n} but no stream holds frame {n - 1:06d}.png")
     for stream in keys["streams"]:
         folder = root / stream

@@ -218,21 +218,21 @@ class Session:
         self.info = parse_session_json(self.path / "session.json")
         n = self.info.frame_count
         found = {}
+        #: frames of each stream beyond ``frame_count`` (a recorder killed between two of its flushes of
+        #: session.json leaves some): not part of the session; ``handtrack check`` lists them
+        self.beyond: dict[str, int] = {}
         for sub in self.info.streams:
             folder = self.path / sub
             if not folder.is_dir():
                 raise SessionError(f"missing folder {sub}/", folder)
-            found[sub] = _frame_indices(folder)
-            beyond = sorted(i for i in found[sub] if i >= n)
-            if beyond:
-                raise SessionError(f"{len(beyond)} frames beyond frame_count {n} "
-                                   f"(first: {beyond[0]:06d}.png)", folder)
-        # a frame missing from a stream is a bad frame (formats.md); frame_count beyond the last frame of
-        # every stream is session.json's mistake
-        if n and all(n - 1 not in found[sub] for sub in self.info.streams):
-            held = " and ".join(f"{sub}/ {len(found[sub])}" for sub in self.info.streams)
-            raise SessionError(f"frame_count is {n} but no stream holds frame {n - 1:06d}.png "
-                               f"({held} frames)", self.path / "session.json")
+            files = _frame_indices(folder)
+            found[sub] = {i for i in files if i < n}
+            self.beyond[sub] = len(files) - len(found[sub])
+        # a frame missing from a stream is a bad frame (formats.md), whichever frame it is, the last ones too;
+        # a session without one frame file is not a session
+        if n and not any(found.values()):
+            raise SessionError(f"frame_count is {n} but no stream holds a frame file "
+                               f"({', '.join(s + '/' for s in self.info.streams)} empty)", self.path)
         self._probe(sorted(found["depth"]) if self.depth_only else sorted(found["rgb"] & found["depth"]))
 
     # -- validation ---------------------------------------------------------
