@@ -169,8 +169,7 @@ def _break(case, path):
 
 
 BROKEN = ["no session.json", "not json", "unknown format", "unknown version", "rgb/depth size mismatch", "8-bit depth",
-          "unreadable png",
-          "missing intrinsics", "device not a string", "timestamps not finite"]
+          "unreadable png", "missing intrinsics", "device not a string", "timestamps not finite"]
 
 
 @pytest.mark.parametrize("case", BROKEN)
