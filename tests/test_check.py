@@ -178,7 +178,7 @@ def _killed_mid_row(tmp_path: Path) -> Path:
 def _truth_file(tmp_path: Path) -> Path:
     """ground_truth.h5 of three frames with unknown (NaN) keypoints in one of them."""
     p = tmp_path / "ground_truth.h5"
-    kp = np.zeros((3, 21, 3))
+    kp = np.full((3, 21, 3), 0.5)
     kp[1, 4] = np.nan
     write_ground_truth(p, [0, 1, 2], kp, poses=np.zeros((3, 23)), source="test")
     return p
@@ -329,7 +329,7 @@ def test_the_command_prints_ok_and_problems_per_path_in_its_own_process(tmp_path
 
 def _truth_beyond_the_session(tmp_path: Path) -> Path:
     path = write_session(tmp_path / "session")
-    write_ground_truth(path / "ground_truth.h5", [0, 1, 3], np.zeros((3, 21, 3)), source="test")
+    write_ground_truth(path / "ground_truth.h5", [0, 1, 3], np.full((3, 21, 3), 0.5), source="test")
     return path
 
 

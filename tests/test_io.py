@@ -176,12 +176,31 @@ def test_swarm_datasets(tmp_path):
 
 def test_ground_truth_round_trip(tmp_path):
     p = tmp_path / "gt.h5"
-    kp = np.random.default_rng(0).normal(size=(3, 21, 3))
+    kp = np.random.default_rng(0).normal(size=(3, 21, 3)) * 0.05 + [0.0, 0.0, 0.6]
     kp[1, 4] = np.nan
     write_ground_truth(p, [0, 1, 2], kp, poses=np.zeros((3, 23)), source="test")
     check_format("truth", p)
     gt = read_ground_truth(p)
     assert np.allclose(gt.keypoints, kp.astype(np.float32), equal_nan=True) and gt.source == "test"
+
+
+@pytest.mark.parametrize("case, message", [
+    ("millimetres", "must lie in (0, 10] m, found 600 (millimetres? keypoints are in metres)"),
+    ("zeros", "(0 for an unknown joint? write NaN)"),
+    ("repeated frame", "frame_index must be strictly increasing (row 2: 1 after 1)"),
+])
+def test_ground_truth_in_other_units_or_with_a_frame_twice_is_refused(tmp_path, case, message):
+    """Both the reader and the check refuse ground truth a comparison would misread."""
+    p = tmp_path / "gt.h5"
+    kp = np.full((3, 21, 3), 0.6)
+    idx = [0, 1, 1] if case == "repeated frame" else [0, 1, 2]
+    kp[1] = 600.0 if case == "millimetres" else 0.0 if case == "zeros" else 0.6
+    write_ground_truth(p, idx, kp, source="test")
+    with pytest.raises(FormatError) as e:
+        read_ground_truth(p)
+    assert message in str(e.value)
+    from handtrack_cli.io.check import check_truth
+    assert any(message in line for line in check_truth(p))
 
 
 def test_wrong_files_are_format_errors(tmp_path):
@@ -196,8 +215,47 @@ def test_wrong_files_are_format_errors(tmp_path):
         f.attrs["version"] = 1
     with pytest.raises(FormatError, match="missing dataset 'frame_index'"):
         read_poses(p)
-    write_ground_truth(p, [0], np.zeros((1, 21, 3)))
+    write_ground_truth(p, [0], np.full((1, 21, 3), 0.5))
     with pytest.raises(FormatError, match="want 'handtrack-poses'"):
+        read_poses(p)
+
+
+def _written(tmp_path, rows=3):
+    p = tmp_path / "poses.h5"
+    with PosesWriter(p, STAGES, ATTRS) as w:
+        for i in range(rows):
+            w.append(row(i))
+    return p
+
+
+@pytest.mark.parametrize("version", ["1", 1.5, True])
+def test_a_version_that_is_not_the_integer_1_is_refused(tmp_path, version):
+    p = _written(tmp_path)
+    with h5py.File(p, "a") as f:
+        f.attrs["version"] = version
+    with pytest.raises(FormatError, match="unsupported version"):
+        read_poses(p)
+
+
+def test_a_status_outside_0_to_3_is_refused_not_cast(tmp_path):
+    """A uint16 status of 256 would become 0, 'tracked', in the cast to uint8."""
+    p = _written(tmp_path)
+    with h5py.File(p, "a") as f:
+        del f["status"]
+        f["status"] = np.array([0, 256, 1], np.uint16)
+    with pytest.raises(FormatError, match="status holds values outside 0-3"):
+        read_poses(p)
+    with h5py.File(p, "a") as f:
+        del f["status"]
+        f["status"] = np.array([0, 2, 1], np.uint16)
+    assert read_poses(p).status.tolist() == [0, 2, 1]
+
+
+def test_a_timing_dataset_shorter_than_frame_index_is_refused(tmp_path):
+    p = _written(tmp_path)
+    with h5py.File(p, "a") as f:
+        f["timing/render"].resize((2,))
+    with pytest.raises(FormatError, match="timing/render has 2 rows, frame_index 3"):
         read_poses(p)
 
 

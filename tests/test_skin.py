@@ -170,6 +170,19 @@ def test_bad_model_files_are_format_errors(tmp_path):
     assert str(p) in str(e.value)
 
 
+@pytest.mark.parametrize("mean, message", [([0.44, 0.61], "not 8-bit U, V (0..255); 0..1 units?"),
+                                           ([112.8, 300.0], "not 8-bit U, V (0..255)")])
+def test_a_model_whose_mean_is_not_8_bit_uv_is_refused_by_the_reader_and_the_check(tmp_path, mean, message):
+    from handtrack_cli.io.check import check_skin
+    d = SkinModel.load().to_dict()
+    d["mean"] = mean
+    p = tmp_path / "units.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(FormatError, match=message.replace("(", r"\(").replace(")", r"\)").replace("?", r"\?")):
+        SkinModel.load(p)
+    assert any(message in line for line in check_skin(p))
+
+
 _json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
                      lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=8), c, max_size=4),
                      max_leaves=12)

@@ -46,7 +46,7 @@ from .poses import (
     read_poses,
 )
 from .session import _FRAME_RE, FORMAT, REQUIRED_KEYS, VERSION, Session, read_image
-from .truth import TRUTH_FORMAT, read_ground_truth
+from .truth import TRUTH_FORMAT, read_ground_truth, truth_problem
 
 #: The ``streams`` a session may declare (formats.md 1); absent means the first.
 STREAMS = (["rgb", "depth"], ["depth"])
@@ -476,9 +476,9 @@ def check_truth(path: str | Path, frame_count: int | None = None) -> list[str]:
 def _truth_rules(f: h5py.File, path: Path, problems: list[str], frame_count: int | None) -> None:
     _hdf5_header(f, TRUTH_FORMAT, path, problems)
     n, idx = _frame_index(f, path, problems)
-    d = _dataset(f, "keypoints", path, problems)
-    if d is not None:
-        _check_rows(d, "keypoints", "f", (N_KEYPOINTS, 3), n, False, path, problems)
+    kp = _dataset(f, "keypoints", path, problems)
+    if kp is not None:
+        _check_rows(kp, "keypoints", "f", (N_KEYPOINTS, 3), n, False, path, problems)
     d = _dataset(f, "poses", path, problems, required=False)
     if d is not None:
         _check_rows(d, "poses", "f", (N_POSE,), n, False, path, problems)
@@ -489,6 +489,10 @@ def _truth_rules(f: h5py.File, path: Path, problems: list[str], frame_count: int
         problems.append(f"{path}: attribute source must be a string")
     if idx is not None and frame_count is not None and len(idx) and idx.max() >= frame_count:
         problems.append(f"{path}: frame_index {int(idx.max())} is beyond the session's {frame_count} frames")
+    if idx is not None and kp is not None and kp.shape == (len(idx), N_KEYPOINTS, 3) and kp.dtype.kind == "f":
+        problem = truth_problem(idx, kp[()])
+        if problem:
+            problems.append(f"{path}: {problem}")
 
 
 # ---------------------------------------------------------------------------------------------

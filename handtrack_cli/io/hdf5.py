@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import h5py
+import numpy as np
 
 from ..errors import FormatError
 
@@ -34,5 +35,6 @@ def _check_header(f: h5py.File, fmt: str, path: Path, version: int = 1) -> None:
     """The file attributes ``format`` and ``version`` must be the contract's (docs/formats.md 2, 3)."""
     if _str(f.attrs.get("format", "")) != fmt:
         raise FormatError(f"attribute format is {f.attrs.get('format')!r}, want {fmt!r}", path)
-    if int(f.attrs.get("version", -1)) != version:
-        raise FormatError(f"unsupported version {f.attrs.get('version')!r}", path)
+    found = f.attrs.get("version")
+    if not isinstance(found, (int, np.integer)) or isinstance(found, bool) or int(found) != version:
+        raise FormatError(f"unsupported version {found!r} (want the integer {version})", path)

@@ -312,7 +312,12 @@ def _read_rows(f: h5py.File, name: str, dtype, tail: tuple[int, ...], n: int, pa
         raise FormatError(f"dataset {name} has shape {d.shape}, want (N, {', '.join(map(str, tail))})", path)
     if d.shape[0] not in (n, n + 1):
         raise FormatError(f"dataset {name} has {d.shape[0]} rows, frame_index {n}", path)
-    return d[:n].astype(dtype)
+    rows = d[:n]
+    if name == "status" and (rows.dtype.kind not in "ui" or ((rows < 0) | (rows > STATUS_BAD_FRAME)).any()):
+        # (a wider integer type is read, but 256 must not become 0 'tracked' in the cast)
+        raise FormatError(f"dataset status holds {'values outside 0-3' if rows.dtype.kind in 'ui' else rows.dtype}, "
+                          "want 0 tracked, 1 no hand, 2 re-initialised, 3 bad frame", path)
+    return rows.astype(dtype)
 
 
 def read_poses(path: str | Path) -> Poses:
@@ -328,11 +333,9 @@ def read_poses(path: str | Path) -> Poses:
             data[name] = _read_rows(f, name, dtype, tail, n, path)
         timing = {}
         if "timing" in f:
-            for stage, d in f["timing"].items():
-                # rows beyond frame_index are an append a killed writer did not finish
-                timing[stage] = np.asarray(d[()], dtype=np.float32)[:n]
-                if len(timing[stage]) < n:
-                    timing[stage] = np.pad(timing[stage], (0, n - len(timing[stage])))
+            for stage in f["timing"]:
+                # rows beyond frame_index are an append a killed writer did not finish; fewer is a broken file
+                timing[stage] = _read_rows(f, f"timing/{stage}", np.float32, (), n, path)
         _check_names(f, path, "pose_names", POSE_NAMES)
         _check_names(f, path, "keypoint_names", KEYPOINT_NAMES)
         attrs = {k: (_str(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}

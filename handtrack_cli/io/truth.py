@@ -43,6 +43,27 @@ def write_ground_truth(path: str | Path, frame_index: np.ndarray, keypoints: np.
         f.attrs["source"] = source
 
 
+#: The farthest a ground-truth keypoint may lie from the camera, metres: beyond it the file is in other units.
+MAX_TRUTH_Z_M = 10.0
+
+
+def truth_problem(frame_index: np.ndarray, keypoints: np.ndarray) -> str | None:
+    """What makes ground truth unusable (formats.md 3), or None: ``frame_index`` (N,) not strictly
+    increasing (a frame twice is ambiguous), or a finite keypoint of ``keypoints`` (N, 21, 3) not in front
+    of the camera within :data:`MAX_TRUTH_Z_M` (millimetres written as metres put the hand hundreds of
+    metres away)."""
+    if len(frame_index) > 1 and not (np.diff(frame_index) > 0).all():
+        at = int(np.flatnonzero(np.diff(frame_index) <= 0)[0]) + 1
+        return f"frame_index must be strictly increasing (row {at}: {int(frame_index[at])} after {int(frame_index[at - 1])})"
+    z = keypoints[..., 2][np.isfinite(keypoints).all(axis=-1)]
+    if len(z) and not ((z > 0) & (z <= MAX_TRUTH_Z_M)).all():
+        bad = z[~((z > 0) & (z <= MAX_TRUTH_Z_M))]
+        hint = (" (millimetres? keypoints are in metres)" if bad.max() > MAX_TRUTH_Z_M else
+                " (0 for an unknown joint? write NaN)" if (bad == 0).all() else "")
+        return f"keypoints' z must lie in (0, {MAX_TRUTH_Z_M:g}] m, found {float(bad[np.argmax(np.abs(bad))]):g}{hint}"
+    return None
+
+
 def read_ground_truth(path: str | Path) -> GroundTruth:
     """Read and validate ``ground_truth.h5``."""
     path = Path(path)
@@ -55,6 +76,9 @@ def read_ground_truth(path: str | Path) -> GroundTruth:
         kp = f["keypoints"][()].astype(np.float64)
         if idx.ndim != 1 or kp.shape != (len(idx), 21, 3):
             raise FormatError(f"keypoints has shape {kp.shape}, want ({len(idx)}, 21, 3)", path)
+        problem = truth_problem(idx, kp)
+        if problem:
+            raise FormatError(problem, path)
         poses = None
         if "poses" in f:
             poses = f["poses"][()].astype(np.float64)

@@ -129,6 +129,10 @@ class SkinModel:
         cov = np.asarray(self.covariance, dtype=np.float64)
         if mean.shape != (2,) or not np.all(np.isfinite(mean)):
             raise ValueError(f"mean must be 2 finite numbers, got {self.mean!r}")
+        if not ((0 <= mean) & (mean <= 255)).all() or mean.max() <= 1:
+            # U and V of 8-bit YUV; no colour has both at most 1 (a model fitted on 0..1 values)
+            raise ValueError(f"mean {mean.tolist()} is not 8-bit U, V (0..255)"
+                             + ("; 0..1 units?" if mean.max() <= 1 else ""))
         if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
             raise ValueError(f"covariance must be a finite 2x2 matrix, got {self.covariance!r}")
         if abs(cov[0, 1] - cov[1, 0]) > 1e-6 * max(1.0, abs(cov[0, 1])):
