@@ -251,6 +251,16 @@ def test_a_status_outside_0_to_3_is_refused_not_cast(tmp_path):
     assert read_poses(p).status.tolist() == [0, 2, 1]
 
 
+@pytest.mark.parametrize("group", ["swarm", "landmarks", "skin"])
+def test_a_reserved_group_without_all_its_datasets_is_refused(tmp_path, group):
+    """The optional groups are all of their datasets or absent: a half one is refused, as check refuses it."""
+    p = _written(tmp_path)
+    with h5py.File(p, "a") as f:
+        f.create_dataset(f"{group}/other", data=np.zeros(3, np.float32))
+    with pytest.raises(FormatError, match=f"group {group}/ lacks dataset {group}/"):
+        read_poses(p)
+
+
 def test_a_timing_dataset_shorter_than_frame_index_is_refused(tmp_path):
     p = _written(tmp_path)
     with h5py.File(p, "a") as f:

@@ -339,14 +339,19 @@ def read_poses(path: str | Path) -> Poses:
         _check_names(f, path, "pose_names", POSE_NAMES)
         _check_names(f, path, "keypoint_names", KEYPOINT_NAMES)
         attrs = {k: (_str(v) if isinstance(v, (bytes, str)) else v) for k, v in f.attrs.items()}
+        for group, names in (("swarm", ("swarm/hypotheses", "swarm/scores")), ("landmarks", _LANDMARK_DATASETS),
+                             ("skin", _SKIN_DATASETS)):
+            lacking = [name for name in names if name not in f]
+            if group in f and lacking:  # a reserved group is all of its datasets or absent (as check says)
+                raise FormatError(f"group {group}/ lacks dataset {lacking[0]}", path)
         swarm_h = swarm_s = None
-        if "swarm" in f and "hypotheses" in f["swarm"] and "scores" in f["swarm"]:
+        if "swarm" in f:
             swarm_h = f["swarm/hypotheses"][:n].astype(np.float32)
             swarm_s = f["swarm/scores"][:n].astype(np.float32)
             if swarm_h.ndim != 3 or swarm_h.shape[2] != 23 or swarm_s.shape != swarm_h.shape[:2]:
                 raise FormatError(f"swarm datasets have shapes {swarm_h.shape} and {swarm_s.shape}", path)
         extra = {}
-        for group in (_LANDMARK_DATASETS, _SKIN_DATASETS):  # optional, all of a group or none
+        for group in (_LANDMARK_DATASETS, _SKIN_DATASETS):  # optional, all of a group or none (above)
             if all(name in f for name in group):
                 extra.update({name: _read_rows(f, name, dtype, tail, n, path) for name, (dtype, tail) in group.items()})
     return Poses(data["frame_index"], data["poses"], data["keypoints"], data["score"], data["energy"],
