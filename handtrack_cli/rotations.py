@@ -19,24 +19,39 @@ def quaternion_to_matrix(q: np.ndarray, out: np.ndarray | None = None) -> np.nda
 
     The quaternion is normalised first; a zero quaternion is the identity. ``out``: an array to
     write the matrices into (any (..., 3, 3) view, such as the rotation block of (..., 4, 4)
-    transforms). Component arithmetic, no stacking: the kinematics calls this for every swarm
-    generation and every inverse-kinematics step, where numpy's per-call overhead is the cost.
+    transforms). The kinematics calls this for every swarm generation and every inverse-kinematics
+    step, where numpy's per-call overhead is the cost, so the nine entries come from one table of
+    the quaternion's products (:data:`_MATRIX_TERMS`) in a few calls: ``1 - 2 (yy + zz)``,
+    ``2 (xy - wz)``, ... each computed in that order, as written out.
     """
     q = np.asarray(q, dtype=np.float64)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    n = np.sqrt(x * x + y * y + z * z + w * w)  # np.linalg.norm's sum, in its order
+    sq = q * q
+    n = np.sqrt(sq[..., 0] + sq[..., 1] + sq[..., 2] + sq[..., 3])  # np.linalg.norm's sum, in its order
     ok = n > 1e-12
     if not ok.all():
+        q = np.where(ok[..., None], q, [0.0, 0.0, 0.0, 1.0])
         n = np.where(ok, n, 1.0)
-        x, y, z = np.where(ok, x, 0.0), np.where(ok, y, 0.0), np.where(ok, z, 0.0)
-        w = np.where(ok, w, 1.0)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
-    r = np.empty(q.shape[:-1] + (3, 3)) if out is None else out
-    r[..., 0, 0], r[..., 0, 1], r[..., 0, 2] = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)
-    r[..., 1, 0], r[..., 1, 1], r[..., 1, 2] = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
-    r[..., 2, 0], r[..., 2, 1], r[..., 2, 2] = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
-    return r
+    qn = q / n[..., None]
+    products = (qn[..., :, None] * qn[..., None, :]).reshape(q.shape[:-1] + (16,))  # q_i q_j at 4 i + j
+    first, second, sign = _MATRIX_TERMS
+    r = 2.0 * (products[..., first] + sign * products[..., second])  # 2 (a +- b), row by row
+    r[..., _MATRIX_DIAGONAL] = 1.0 - r[..., _MATRIX_DIAGONAL]  # 1 - 2 (a + b)
+    out = np.empty(q.shape[:-1] + (3, 3)) if out is None else out
+    out[...] = r.reshape(q.shape[:-1] + (3, 3))
+    return out
+
+
+# the rotation matrix of a unit quaternion, row by row: entry = 2 (first + sign * second) (minus from 1 on the
+# diagonal), of the products q_i q_j (x y z w = 0 1 2 3) at 4 i + j
+_X, _Y, _Z, _W = range(4)
+_MATRIX_TERMS = (
+    np.array([4 * _Y + _Y, 4 * _X + _Y, 4 * _X + _Z, 4 * _X + _Y, 4 * _X + _X, 4 * _Y + _Z, 4 * _X + _Z,
+              4 * _Y + _Z, 4 * _X + _X]),  # yy, xy, xz | xy, xx, yz | xz, yz, xx
+    np.array([4 * _Z + _Z, 4 * _W + _Z, 4 * _W + _Y, 4 * _W + _Z, 4 * _Z + _Z, 4 * _W + _X, 4 * _W + _Y,
+              4 * _W + _X, 4 * _Y + _Y]),  # zz, wz, wy | wz, zz, wx | wy, wx, yy
+    np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0]),
+)
+_MATRIX_DIAGONAL = np.array([0, 4, 8])
 
 
 def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:

@@ -117,6 +117,10 @@ def _angle_entries() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 _TURN_KEYPOINT, _TURN_COLUMN, _TURN_BEFORE, _TURN_OWN = _angle_entries()
 _TURN_OWN_KEYPOINT, _TURN_OWN_COLUMN = _TURN_KEYPOINT[_TURN_OWN], _TURN_COLUMN[_TURN_OWN]  # (16, 4) each
 _LEVEL_JOINTS = np.array(_LEVELS)  # (3, 5): the joints of each tree level, one per finger
+# the joints in their order from [the wrist, level 1, level 2, level 3], and the keypoints from [the 16 joints,
+# the 5 tips]
+_JOINT_ORDER = np.argsort(np.concatenate([[0], _LEVEL_JOINTS.ravel()]))
+_KEYPOINT_ORDER = np.argsort(np.concatenate([_JOINT_KEYPOINTS, _TIP_KEYPOINTS]))
 
 # --- the 37 primitives and the 38-node tree (fig. 3.9) -------------------------------------------
 _FINGER_PARTS = (("mcp", SPHERE), ("proximal", CYLINDER), ("pip", SPHERE), ("middle", CYLINDER),
@@ -337,6 +341,8 @@ class HandModel:
         self._rest = rest
         self._shape = shape
         self._tips = tips
+        assert not tips[:, [0, 2]].any()  # (forward: a tip is its last joint's y axis times its offset)
+        self._tip_offsets = tips[:, 1].copy()
         self.primitive_taper = taper.astype(np.float32)
         self._rest_levels = tuple(rest[list(level)] for level in _LEVELS)  # (5, 4, 4) each
 
@@ -367,14 +373,10 @@ class HandModel:
         g1 = g0[:, None] @ (l1 @ joint_pose_matrix(p[:, _L1_AA], p[:, _L1_FE]))  # CMC, MCPs
         g2 = g1 @ (l2 @ rotation_x(p[:, _L2_FE]))  # thumb MCP, PIPs
         g3 = g2 @ (l3 @ rotation_x(p[:, _L3_FE] * self._l3_gain))  # thumb IP, DIPs = 2/3 PIP (3.15)
-        joints = np.empty((n, N_JOINTS, 4, 4))
-        joints[:, 0] = g0
-        joints[:, _LEVELS[0]] = g1
-        joints[:, _LEVELS[1]] = g2
-        joints[:, _LEVELS[2]] = g3
-        keypoints = np.empty((n, 21, 3))
-        keypoints[:, _JOINT_KEYPOINTS] = joints[:, :, :3, 3]
-        keypoints[:, _TIP_KEYPOINTS] = np.einsum("pfij,fj->pfi", g3[:, :, :3, :3], self._tips) + g3[:, :, :3, 3]
+        joints = np.concatenate([g0[:, None], g1, g2, g3], axis=1)[:, _JOINT_ORDER]
+        # the tips lie on their last joint's y axis: R (0, -l, 0) + t, without a product's sum
+        tips = g3[:, :, :3, 1] * self._tip_offsets[:, None] + g3[:, :, :3, 3]
+        keypoints = np.concatenate([joints[:, :, :3, 3], tips], axis=1)[:, _KEYPOINT_ORDER]
         return Kinematics(keypoints, joints, self._shape)
 
     def keypoints(self, poses: np.ndarray) -> np.ndarray:

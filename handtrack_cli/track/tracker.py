@@ -187,11 +187,14 @@ class Evaluator:
             kin = self.model.forward(poses)
             self.keypoints = kin.keypoints  # for terms beyond the rendered ones (the landmark term)
             transforms = kin.primitive_transforms.astype(np.float32)
-        parts = np.array_split(np.arange(len(poses)), len(self._conns) + 1)
         with clock("render"):  # this process's own pass
-            for conn, idx in zip(self._conns, parts[1:]):
-                conn.send(("evaluate", transforms[idx]))
-            depth = self.renderer.render_tiles(transforms[parts[0]], self.obs.roi)
+            own = transforms
+            if self._conns:  # the workers' shares first, so they render while this process does
+                parts = np.array_split(np.arange(len(poses)), len(self._conns) + 1)
+                for conn, idx in zip(self._conns, parts[1:]):
+                    conn.send(("evaluate", transforms[idx]))
+                own = transforms[parts[0]]
+            depth = self.renderer.render_tiles(own, self.obs.roi)
         with clock("objective"):
             acc = [self.objective.accumulators(depth, self.obs)]
         with clock("render"):  # waiting for the workers' passes
