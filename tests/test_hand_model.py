@@ -105,6 +105,18 @@ def test_quaternion_exact_values_and_round_trip():
     q *= np.where(q[:, 3:] < 0, -1, 1)
     np.testing.assert_allclose(matrix_to_quaternion(quaternion_to_matrix(q)), q, atol=1e-12)
 
+def test_quaternion_to_matrix_is_the_written_out_formula_to_the_bit():
+    """The table of products gives each entry as 1 - 2 (yy + zz), 2 (xy - wz), ... computed in that order."""
+    q = np.random.default_rng(0).normal(size=(50, 4))
+    q[:5] = 0.0
+    n = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3])
+    x, y, z, w = (np.where(n > 1e-12, q[:, k], float(k == 3)) / np.where(n > 1e-12, n, 1.0) for k in range(4))
+    want = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                     2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                     2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1).reshape(50, 3, 3)
+    assert quaternion_to_matrix(q).tobytes() == want.tobytes()
+
+
 
 
 def test_quaternion_to_matrix_is_the_normalised_formula_to_the_bit_into_out_too():
