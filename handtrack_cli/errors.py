@@ -67,6 +67,6 @@ def check_format_header(tree, fmt: str, version: int, source, error: type[Handtr
         raise error("must hold a JSON object", source)
     if tree.get("format") != fmt:
         raise error(f"unknown format {tree.get('format')!r} (want {fmt!r})", source)
-    if tree.get("version") != version:
+    if isinstance(tree.get("version"), bool) or tree.get("version") != version:  # (True == 1 in Python)
         raise error(f"unsupported version {tree.get('version')!r} (this reader knows {version})", source)
     return tree

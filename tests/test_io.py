@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import h5py
 import numpy as np
 import pytest
@@ -249,6 +252,36 @@ def test_a_status_outside_0_to_3_is_refused_not_cast(tmp_path):
         del f["status"]
         f["status"] = np.array([0, 2, 1], np.uint16)
     assert read_poses(p).status.tolist() == [0, 2, 1]
+
+
+def test_corrupt_hdf5_metadata_is_a_format_error_naming_the_file(tmp_path):
+    """Bytes overwritten in a file's metadata (HDF5 raises KeyError, OSError or RuntimeError there) give one
+    FormatError; each read runs in a process of its own (a badly broken file can hang HDF5 itself)."""
+    good = _written(tmp_path)
+    raw = good.read_bytes()
+    code = ("import sys\nfrom handtrack_cli.errors import FormatError\nfrom handtrack_cli.io.poses import read_poses\n"
+            "try:\n    read_poses(sys.argv[1]); print('read')\nexcept FormatError as e:\n    print('FormatError', e)\n")
+    seen = []
+    for start in range(1024, 6144, 512):
+        p = tmp_path / f"corrupt{start}.h5"
+        p.write_bytes(raw[:start] + b"\xff" * 64 + raw[start + 64:])
+        try:
+            r = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            continue
+        assert r.returncode == 0 and r.stderr == "", r.stderr  # no other exception
+        seen.append(r.stdout.strip())
+        if seen[-1].startswith("FormatError"):
+            assert str(p) in seen[-1] and "\n" not in seen[-1]
+    assert any(line.startswith("FormatError") and "unreadable HDF5 data" in line for line in seen), seen
+
+
+def test_rows_out_of_frame_order_are_refused(tmp_path):
+    p = _written(tmp_path)
+    with h5py.File(p, "a") as f:
+        f["frame_index"][:] = [0, 2, 2]
+    with pytest.raises(FormatError, match=r"frame_index must increase strictly \(row 2: 2 after 2\)"):
+        read_poses(p)
 
 
 @pytest.mark.parametrize("group", ["swarm", "landmarks", "skin"])

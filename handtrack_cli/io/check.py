@@ -126,16 +126,19 @@ def _check_hdf5(path: str | Path, rules: Callable[[h5py.File, Path, list[str]], 
                 read: Callable[[Path], object]) -> list[str]:
     """Open ``path``, apply ``rules`` (which append problems), then the reader's gate."""
     path = Path(path)
-    try:
-        f = _open_h5(path)
-    except HandtrackError as e:
-        return [str(e)]
     problems: list[str] = []
+    opened = False
     try:
-        with f:
-            rules(f, path, problems)
-    except _UNREADABLE as e:
-        problems.append(_unreadable(path, e))
+        with _open_h5(path) as f:  # (HDF5's errors while reading come out as one FormatError)
+            opened = True
+            try:
+                rules(f, path, problems)
+            except ValueError as e:
+                problems.append(_unreadable(path, e))
+    except HandtrackError as e:
+        if not opened:
+            return [str(e)]
+        problems.append(str(e))
     return _gate(problems, lambda: read(path), path)
 
 

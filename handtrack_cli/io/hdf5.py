@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import h5py
 import numpy as np
@@ -14,16 +16,28 @@ def _str(value) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)
 
 
-def _open_h5(path: Path) -> h5py.File:
+@contextmanager
+def _open_h5(path: Path) -> Iterator[h5py.File]:
+    """The file at ``path`` open for reading, as a context; HDF5's own errors while it is read (a corrupt
+    object header: KeyError, a broken chunk: OSError) become one-line :class:`FormatError` s naming it."""
     if not path.exists():
         raise FormatError("no such file", path)
     if path.is_dir():
         raise FormatError("is a folder, not an HDF5 file", path)
     try:
-        return h5py.File(path, "r", locking=False)
+        f = h5py.File(path, "r", locking=False)
     except OSError as e:
-        why = " ".join(str(e).split(";")[0].split())  # h5py's message may span lines
-        raise FormatError(f"not a readable HDF5 file ({e.__class__.__name__}: {why})", path) from None
+        raise FormatError(f"not a readable HDF5 file ({e.__class__.__name__}: {_first_line(e)})", path) from None
+    try:
+        with f:
+            yield f
+    except (KeyError, OSError, RuntimeError) as e:
+        raise FormatError(f"unreadable HDF5 data ({e.__class__.__name__}: {_first_line(e)})", path) from None
+
+
+def _first_line(e: BaseException) -> str:
+    """h5py's message without its HDF5 error stack (it may span lines)."""
+    return " ".join(str(e).strip("'\"").split(";")[0].split())
 
 
 def _check_names(f: h5py.File, path: Path, key: str, want: tuple[str, ...]) -> None:
@@ -37,4 +51,5 @@ def _check_header(f: h5py.File, fmt: str, path: Path, version: int = 1) -> None:
         raise FormatError(f"attribute format is {f.attrs.get('format')!r}, want {fmt!r}", path)
     found = f.attrs.get("version")
     if not isinstance(found, (int, np.integer)) or isinstance(found, bool) or int(found) != version:
-        raise FormatError(f"unsupported version {found!r} (want the integer {version})", path)
+        shown = found.item() if isinstance(found, np.generic) else found
+        raise FormatError(f"unsupported version {shown!r} (want the integer {version})", path)

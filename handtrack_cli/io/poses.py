@@ -331,6 +331,11 @@ def read_poses(path: str | Path) -> Poses:
         n = f["frame_index"].shape[0]  # complete rows; a killed writer may have left one more elsewhere
         for name, (dtype, tail) in _ROW_DATASETS.items():
             data[name] = _read_rows(f, name, dtype, tail, n, path)
+        steps = np.diff(data["frame_index"])
+        if (steps <= 0).any():  # each frame's row once, in order (what evaluate and --resume rely on)
+            at = int(np.flatnonzero(steps <= 0)[0]) + 1
+            raise FormatError(f"frame_index must increase strictly (row {at}: {int(data['frame_index'][at])} "
+                              f"after {int(data['frame_index'][at - 1])})", path)
         timing = {}
         if "timing" in f:
             for stage in f["timing"]:
