@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from handtrack_cli import BLAS_THREAD_VARIABLES, __version__
 from handtrack_cli.cli import cli, main
 
@@ -57,3 +59,56 @@ def test_bench_json_is_the_result_alone_and_markdown_still_written(capsys, tmp_p
     rows = json.loads(capsys.readouterr().out)
     assert rows[0]["P"] == 4
     assert "<!-- bench:kinematics -->" in md.read_text() and "| 4 |" in md.read_text()
+
+
+# --- outputs that would destroy an input -----------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory):
+    """A 3-frame synthetic session and its poses.h5."""
+    root = tmp_path_factory.mktemp("guard")
+    session, poses = root / "s", root / "p.h5"
+    assert main(["-q", "synth", str(session), "--motion", "wave", "--frames", "3", "--size", "160x120"]) == 0
+    assert main(["-q", "track", str(session), "-o", str(poses), "--workers", "1"]) == 0
+    return session, poses
+
+
+@pytest.mark.parametrize("case", ["report over its poses", "plot over its poses", "segment into its session",
+                                  "segment into its depth", "overlay frames into its rgb",
+                                  "track over session.json"])
+def test_an_output_that_would_overwrite_an_input_is_one_line_exit_2(tracked, tmp_path, capsys, case):
+    """Nothing is written: the input is the same byte for byte afterwards."""
+    session, poses = tracked
+    copy = tmp_path / "p.h5"
+    copy.write_bytes(poses.read_bytes())
+    args, victim = {
+        "report over its poses": (["report", str(copy), "-o", str(copy)], copy),
+        "plot over its poses": (["evaluate", str(copy), str(session), "--plot", str(copy)], copy),
+        "segment into its session": (["segment", str(session), "-o", str(session)], session / "depth" / "000000.png"),
+        "segment into its depth": (["segment", str(session), "-o", str(session / "depth")],
+                                   session / "depth" / "000000.png"),
+        "overlay frames into its rgb": (["render-overlay", str(session), str(poses), "-o", str(tmp_path / "o.mp4"),
+                                         "--png", str(session / "rgb")], session / "rgb" / "000000.png"),
+        "track over session.json": (["track", str(session), "-o", str(session / "session.json"), "--overwrite"],
+                                    session / "session.json"),
+    }[case]
+    before = victim.read_bytes()
+    capsys.readouterr()
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("handtrack: error: ") and "\n" not in err and "would overwrite" in err, err
+    assert victim.read_bytes() == before
+
+
+def test_an_existing_output_of_another_kind_is_not_replaced_but_one_of_its_own_is(tracked, tmp_path, capsys):
+    session, poses = tracked
+    other = tmp_path / "other.h5"
+    other.write_bytes(poses.read_bytes())
+    capsys.readouterr()
+    assert main(["report", str(poses), "-o", str(other)]) == 2
+    assert "exists and is not an HTML file" in capsys.readouterr().err and other.read_bytes() == poses.read_bytes()
+    page = tmp_path / "r.html"
+    assert main(["-q", "report", str(poses), "-o", str(page)]) == 0
+    assert main(["-q", "report", str(poses), "-o", str(page)]) == 0  # a report replaces a report
+    beside = session / "poses-beside.h5"  # a file of its own in the session folder is fine
+    assert main(["-q", "track", str(session), "-o", str(beside), "--workers", "1", "--end", "1"]) == 0

@@ -110,3 +110,45 @@ def search_options(fn):
     for option in reversed(options):
         fn = option(fn)
     return fn
+
+
+#: What each kind of output file starts with: an existing file at an output path is replaced only when it is
+#: one (a PNG plot may replace a PNG, never the poses.h5 or session.json a slip of the finger named).
+_OUTPUT_KINDS = {
+    "png": ("a PNG", lambda head: head.startswith(b"\x89PNG")),
+    "mp4": ("an MP4", lambda head: head[4:8] == b"ftyp"),
+    "html": ("an HTML", lambda head: head.lstrip().lower().startswith((b"<!doctype html", b"<html"))),
+    "skin model": ("a skin model", lambda head: b'"handtrack-skin"' in head),
+}
+
+
+#: What of a session folder its readers read: an output there would change the session.
+_SESSION_DATA = ("session.json", "rgb", "depth", "ground_truth.h5", "mask", "synth.json")
+
+
+def guard_output(output: Path, kind: str | None, *inputs: Path | None) -> None:
+    """Refuse, in one line, an output path that would destroy what the command reads or another file: ``output``
+    one of ``inputs`` (files or session folders), the session folder itself or its data (session.json, rgb/,
+    depth/, ground_truth.h5, ...: a poses.h5 or a report beside them is fine), or (``kind``, a key of
+    :data:`_OUTPUT_KINDS`) an existing file that is not of that kind. A folder output has ``kind`` None."""
+    from ..errors import HandtrackError
+
+    target = Path(output).resolve()
+    for source in inputs:
+        if source is None:
+            continue
+        source = Path(source).resolve()
+        protected = [source]
+        if source.is_dir() and (source / "session.json").exists():
+            protected += [source / name for name in _SESSION_DATA]
+        for p in protected:
+            if target == p or target.is_relative_to(p) and p.is_dir() and p != source:
+                raise HandtrackError(f"would overwrite {'an input of this command' if p == source else p.name} "
+                                     f"({p}); choose another output", output)
+    if kind is not None and target.is_file():
+        with open(target, "rb") as f:
+            head = f.read(512)
+        described, looks_like = _OUTPUT_KINDS[kind]
+        if not looks_like(head):
+            raise HandtrackError(f"exists and is not {described} file: not replaced (remove it first, or choose "
+                                 "another output)", output)

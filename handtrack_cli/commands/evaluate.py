@@ -11,7 +11,7 @@ from ..errors import FormatError, HandtrackError
 from ..io.poses import Poses, read_poses
 from ..io.session import Session
 from ..io.truth import GroundTruth, read_ground_truth
-from ._common import echo, emit_json
+from ._common import echo, emit_json, guard_output
 
 
 def resolve_ground_truth(path: Path) -> Path:
@@ -78,6 +78,8 @@ def evaluate_command(poses_path, truth, as_json, plot_path, still_mm):
         raise HandtrackError(f"--still-mm must be > 0, got {still_mm}")
     if plot_path is not None and not plot_path.parent.is_dir():
         raise HandtrackError("no such directory for --plot", plot_path.parent)
+    if plot_path is not None:
+        guard_output(plot_path, "png", poses_path, truth)
     poses = read_poses(poses_path)
     truth_path = resolve_ground_truth(truth)
     gt = read_ground_truth(truth_path)

@@ -10,7 +10,7 @@ from ..analysis.overlay import OverlayOptions, render_overlay
 from ..errors import HandtrackError
 from ..io.poses import read_poses
 from ..io.session import Session
-from ._common import echo, progress
+from ._common import echo, guard_output, progress
 
 
 @click.command("render-overlay")
@@ -44,6 +44,9 @@ def overlay_command(session_path, poses_path, output, start, end, all_frames, fp
         raise HandtrackError("no such directory for the video", output.parent)
     if output.suffix.lower() != ".mp4":
         raise HandtrackError("the video must be an .mp4 file", output)
+    guard_output(output, "mp4", session_path, poses_path)
+    if png_dir is not None:
+        guard_output(png_dir, None, session_path, poses_path)
     session = Session(session_path)
     poses = read_poses(poses_path)
     options = OverlayOptions(keypoints=keypoints, landmarks=landmarks, swarm=swarm, energy=energy)

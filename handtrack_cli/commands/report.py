@@ -12,7 +12,7 @@ from ..errors import HandtrackError, RenderError, SessionError
 from ..io.poses import Poses, read_poses
 from ..io.session import Session
 from ..io.truth import read_ground_truth
-from ._common import echo
+from ._common import echo, guard_output
 from .evaluate import evaluate_files
 
 log = logging.getLogger("handtrack")
@@ -103,6 +103,7 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
         raise HandtrackError("no such directory for the report", output.parent)
     if screenshot is not None and not screenshot.parent.is_dir():
         raise HandtrackError("no such directory for the screenshot", screenshot.parent)
+    guard_output(output, "html", poses_path, session)
     poses = read_poses(poses_path)
     session_path = find_session(poses, poses_path, session)
     truth_path = find_ground_truth(poses, poses_path, session)

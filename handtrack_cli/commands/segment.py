@@ -15,7 +15,7 @@ from ..io.session import BadFrame, Frame, Session
 from ..landmarks import network_picture
 from ..observe.segment import Observation, Segmenter
 from ..observe.skin_model import SkinModel
-from ._common import build_config, config_option, echo, progress
+from ._common import build_config, config_option, echo, guard_output, progress
 
 SHEET_FRAMES = 8
 THUMB_W = 240
@@ -112,6 +112,7 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
     cfg = build_config(config_path, {"skin.model": str(skin_path) if skin_path else None,
                                      "segment.isolation": isolation})
     s = Session(session)
+    guard_output(output, None, s.path, skin_path)
     if cfg.segment.isolation == "skin":
         s.require_colour("segment.isolation = 'skin' (skin classes)")
     frames = select_frames(len(s), start, end, path=s.path)

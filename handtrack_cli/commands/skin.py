@@ -11,7 +11,7 @@ from ..errors import HandtrackError
 from ..observe.skin_model import SkinModel, probability_for_radius
 from ..observe.skin_sets import open_dataset
 from ..observe.skin_train import evaluate, plot_histogram, train
-from ._common import build_config, config_option, echo, emit_json, progress
+from ._common import build_config, config_option, echo, emit_json, guard_output, progress
 
 MAX_SKIPPED_SHOWN = 20
 
@@ -122,6 +122,9 @@ def train_skin_command(datasets, output, holdout, tests, seed, plot, strong_prob
         raise HandtrackError(f"--holdout must be in [0, 1), got {holdout}")
     if not output.parent.is_dir():
         raise HandtrackError("output folder does not exist", output.parent)
+    guard_output(output, "skin model")
+    if plot is not None:
+        guard_output(plot, "png")
     train_sets = [open_dataset(d, skin_value, invert_masks) for d in datasets]
     test_sets = [open_dataset(d, skin_value, invert_masks) for d in tests]
     for d in [] if as_json else train_sets + test_sets:  # (--json: stdout holds the model alone)

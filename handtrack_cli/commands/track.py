@@ -18,7 +18,7 @@ from ..io.poses import PosesWriter, read_poses
 from ..io.session import Session
 from ..observe.skin_model import SkinModel
 from ..track.tracker import STAGES, Tracker, plan_resume, track_session
-from ._common import build_config, config_option, echo, hand_options, hand_overrides, progress, search_options
+from ._common import build_config, config_option, echo, guard_output, hand_options, hand_overrides, progress, search_options
 
 
 @click.command("track")
@@ -66,6 +66,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
 
     if not path.parent.is_dir():
         raise HandtrackError("no such directory for poses.h5", path.parent)
+    guard_output(path, None, s.path, skin_path)
     if path.exists() and not (resume or overwrite or to_stdout):
         raise HandtrackError("already exists; --resume continues it, --overwrite replaces it", path)
     keep = state = learned = None
