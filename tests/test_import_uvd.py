@@ -111,14 +111,17 @@ def test_wrong_column_count_names_file_and_line(tmp_path, capsys):
 
 def test_depth_image_of_another_size_names_file_and_line(tmp_path, capsys):
     """A depth image whose size differs from the first one's is a one-line error naming it and its labels
-    line; the frames before it stay a valid session."""
+    line, and saying that the frames before it stay a valid session; a re-run may replace it."""
     ddir, labels, _, _ = _fixture(tmp_path, "msra")
     cv2.imwrite(str(ddir / "frame2.png"), np.full((H + 2, W), 4000, np.uint16))
     out = tmp_path / "s"
     assert _import(ddir, labels, out, "msra") == 2
-    _one_line(capsys, str(ddir / "frame2.png"), f"{W}x{H + 2}", "labels line 4")
+    _one_line(capsys, str(ddir / "frame2.png"), f"{W}x{H + 2}", "labels line 4",
+              f"(import stopped: {out} holds the 2 frames before it; --overwrite imports again)")
     assert len(Session(out)) == 2
     check_format("session", out)
+    assert _import(ddir, labels, out, "msra") == 2
+    _one_line(capsys, str(out), "already holds a session", "--overwrite")
 
 
 def test_not_a_number_and_frame_count_mismatch(tmp_path, capsys):

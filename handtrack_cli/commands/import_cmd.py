@@ -6,7 +6,9 @@ from pathlib import Path
 
 import click
 
+from ..errors import HandtrackError
 from ..io.importers import IMPORTERS, parse_intrinsics
+from ..io.session import Session
 from ._common import echo, progress
 
 _src = click.argument("src", type=click.Path(path_type=Path))
@@ -14,6 +16,25 @@ _out = click.argument("out", type=click.Path(file_okay=False, path_type=Path))
 _frames = click.option("--frames", "frames", default=None, metavar="A:B",
                        help="Zero-based frame range, B exclusive (either side may be empty).")
 _overwrite = click.option("--overwrite", is_flag=True, help="Replace a session already in OUT.")
+
+
+def _importing(importer, out: Path, *args, **kwargs):
+    """``importer(*args, **kwargs)`` (writing the session OUT); a failed import keeps the frames it wrote as a
+    valid session (a data set of hours must not be lost for one bad file at its end), and its one-line error
+    says so, so the partial session is not taken for the whole recording."""
+    meta = Path(out) / "session.json"
+    before = meta.read_bytes() if meta.is_file() else None
+    try:
+        return importer(*args, **kwargs)
+    except HandtrackError as e:
+        if not meta.is_file() or meta.read_bytes() == before:
+            raise
+        try:
+            kept = len(Session(out))
+        except HandtrackError:
+            raise e from None
+        raise type(e)(f"{e.message} (import stopped: {out} holds the {kept} frames before it; --overwrite "
+                      "imports again)", e.path) from None
 
 
 @click.group("import")
@@ -35,7 +56,7 @@ def import_nyu_command(src, out, kinect, frames, overwrite):
     fy 587.08, cx 320, cy 240) and ground_truth.h5 with the 20 NYU joints
     that are keypoints of ours (wrist NaN; docs/nyu-mapping.md).
     """
-    result = IMPORTERS["nyu"](src, out, kinect=kinect, frames=frames, overwrite=overwrite,
+    result = _importing(IMPORTERS["nyu"], out, src, out, kinect=kinect, frames=frames, overwrite=overwrite,
                         progress=lambda it, total, desc: progress(it, total=total, desc=desc))
     echo(f"wrote {result.path}: {result.frames} frames with ground truth")
 
@@ -59,9 +80,9 @@ def import_images_command(src, out, intrinsics, depth_scale, rgb_dir, depth_dir,
     Images pair by file name (stem) when both folders use the same names,
     else by natural sort order.
     """
-    result = IMPORTERS["images"](src, out, parse_intrinsics(intrinsics), depth_scale=depth_scale, rgb_dir=rgb_dir,
-                           depth_dir=depth_dir, fps=fps, frames=frames, overwrite=overwrite,
-                           progress=lambda it, total, desc: progress(it, total=total, desc=desc))
+    result = _importing(IMPORTERS["images"], out, src, out, parse_intrinsics(intrinsics), depth_scale=depth_scale,
+                        rgb_dir=rgb_dir, depth_dir=depth_dir, fps=fps, frames=frames, overwrite=overwrite,
+                        progress=lambda it, total, desc: progress(it, total=total, desc=desc))
     echo(f"wrote {result.path}: {result.frames} frames")
 
 
@@ -90,9 +111,10 @@ def import_uvd_command(depth_dir, labels, out, layout, intrinsics, depth_scale, 
     name (else images pair with lines in natural name order). The joints
     that are keypoints of ours go into ground_truth.h5.
     """
-    result = IMPORTERS["uvd"](depth_dir, labels, out, layout, parse_intrinsics(intrinsics), depth_scale=depth_scale,
-                        label_scale=label_scale, background=background, fps=fps, frames=frames,
-                        overwrite=overwrite, progress=lambda it, total, desc: progress(it, total=total, desc=desc))
+    result = _importing(IMPORTERS["uvd"], out, depth_dir, labels, out, layout, parse_intrinsics(intrinsics),
+                        depth_scale=depth_scale, label_scale=label_scale, background=background, fps=fps,
+                        frames=frames, overwrite=overwrite,
+                        progress=lambda it, total, desc: progress(it, total=total, desc=desc))
     echo(f"wrote {result.path}: {result.frames} depth-only frames with ground truth")
 
 

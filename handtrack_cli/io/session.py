@@ -381,7 +381,7 @@ class SessionWriter:
         self.path = Path(path)
         if (self.path / "session.json").exists():
             if not overwrite:
-                raise SessionError("already holds a session (choose another directory)", self.path)
+                raise SessionError("already holds a session (choose another directory, or --overwrite)", self.path)
             # overwrite: the old session's frames and ground truth must not outlive it
             for sub in ("rgb", "depth"):
                 if (self.path / sub).is_dir():
