@@ -47,6 +47,15 @@ def test_partial_file_keeps_other_defaults(tmp_path):
     ("[landmarks]\nblob_articulations = 'open-palm, claw'\n", "landmarks.blob_articulations"),
     ("[tracking]\nbackward_frames = -1\n", "tracking.backward_frames"),
     ("[tracking]\nbackward_generations = -1\n", "tracking.backward_generations"),
+    # each key of a group of checks is named itself, not its group's first
+    ("[landmarks]\nblob_rolls = 0\n", "landmarks.blob_rolls"),
+    ("[candidate]\nfill_holes_px = -2\n", "candidate.fill_holes_px"),
+    ("[landmarks]\nprobe_every = 0\n", "landmarks.probe_every"),
+    ("[objective]\nlandmark_cap = 0.0\n", "objective.landmark_cap"),
+    ("[objective]\nlambda1 = -1.0\n", "objective.lambda1"),
+    ("[tracking]\nloss_score = -1.0\n", "tracking.loss_score"),
+    ("[render]\negl_device = -1\n", "render.egl_device"),
+    ("[hand]\nhand_scale = 100.0\n", "hand.hand_scale"),
 ])
 def test_bad_files_name_the_key(tmp_path, text, key):
     p = tmp_path / "c.toml"
