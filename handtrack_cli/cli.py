@@ -87,8 +87,12 @@ def _main(args: list[str], verbose: bool) -> int:
             return code
     except click.exceptions.Exit as e:
         return e.exit_code
+    except click.UsageError as e:  # one line, as every other error (click's own takes four)
+        where = e.ctx.command_path if e.ctx is not None else "handtrack"
+        click.echo(f"{where}: error: {e.format_message()} (see {where} --help)", err=True)
+        return e.exit_code
     except click.ClickException as e:
-        e.show()
+        click.echo(f"handtrack: error: {e.format_message()}", err=True)
         return e.exit_code
     except click.Abort:
         click.echo("handtrack: aborted", err=True)

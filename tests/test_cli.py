@@ -50,6 +50,18 @@ def test_unknown_command_is_a_usage_error(capsys):
     assert "No such command" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("args, words", [
+    (["track"], ["handtrack track: error:", "Missing argument 'SESSION'", "(see handtrack track --help)"]),
+    (["synth", "x", "--size", "abc"], ["handtrack synth: error:", "--size"]),
+    (["track", "s", "--workers", "zero"], ["handtrack track: error:", "'zero' is not a valid integer"]),
+])
+def test_a_usage_error_is_one_line_naming_the_command(capsys, args, words):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Usage:" not in err, err
+    assert all(w in err for w in words), err
+
+
 def test_bench_json_is_the_result_alone_and_markdown_still_written(capsys, tmp_path):
     """`bench ... --json` prints one JSON document and nothing else, and --markdown still writes its section."""
     import json
