@@ -174,6 +174,21 @@ def test_a_rerun_does_no_work_and_exits_0(work, reference, cluster, capsys):
     assert m.runs[-1]["frames"] == 0 and all(s.state == "done" for s in m.sessions)
 
 
+def test_a_result_damaged_after_the_batch_is_not_taken_for_done(work, reference, capsys):
+    """A finished session's result cut short afterwards fails the re-run with its one-line error (it is not
+    overwritten); the other session stays done."""
+    out = work / "out_damaged"
+    args = [work / "wave", work / "fist", "-o", out, "--config", work / "small.toml", "--jobs", "1"]
+    assert batch(*args) == 0
+    damaged = out / "fist.h5"
+    damaged.write_bytes(damaged.read_bytes()[:5000])
+    capsys.readouterr()
+    assert main(["batch", *map(str, args)]) != 0
+    states = {s.name: (s.state, s.error) for s in load_manifest(out).sessions}
+    assert states["fist"][0] == "failed" and "fist.h5" in states["fist"][1] and "remove it" in states["fist"][1]
+    assert states["wave"][0] == "done" and len(damaged.read_bytes()) == 5000
+
+
 def test_a_corrupt_session_is_reported_and_the_others_finish(work, reference, cluster, capsys):
     """A session whose session.json is garbage fails with its one-line error in batch.json; the rest finish."""
     bad = work / "corrupt"

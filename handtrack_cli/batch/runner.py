@@ -71,6 +71,12 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
             m.sessions.append(entry)
         entries.append(entry)
         if (outdir / entry.output_name).exists():  # whole by construction (renamed when finished)
+            if entry.state == DONE:  # read again: a file damaged since (a copy cut short) must not pass as done
+                try:
+                    read_poses(outdir / entry.output_name)
+                except HandtrackError as e:
+                    entry.state, entry.error = FAILED, f"{e} (remove it to track the session again)"
+                continue
             if entry.state != DONE:  # e.g. finished by a worker after an interruption
                 try:
                     _check_output(outdir / entry.output_name, cfg, entry.session)
