@@ -276,6 +276,27 @@ def test_corrupt_hdf5_metadata_is_a_format_error_naming_the_file(tmp_path):
     assert any(line.startswith("FormatError") and "unreadable HDF5 data" in line for line in seen), seen
 
 
+def test_a_writer_stops_before_a_row_the_disk_has_no_room_for_with_the_rows_before_it_readable(tmp_path, monkeypatch):
+    """Below MIN_FREE_BYTES free (here: more than the disk has), the next row is a one-line error and not
+    begun (HDF5 cut off by a full disk can lose the whole file); the file reads with its rows."""
+    import handtrack_cli.io.poses as poses_module
+    from handtrack_cli.errors import HandtrackError
+
+    p = tmp_path / "poses.h5"
+    w = PosesWriter(p, STAGES, ATTRS)
+    w.append(row(0))
+    w.append(row(1))
+    monkeypatch.setattr(poses_module, "MIN_FREE_BYTES", 2 ** 62)
+    with pytest.raises(HandtrackError, match="left on its disk: stopped before row 2") as e:
+        w.append(row(2))
+    w.close()
+    assert "\n" not in str(e.value) and str(p) in str(e.value)
+    assert list(read_poses(p).frame_index) == [0, 1]
+    with pytest.raises(HandtrackError, match="stopped before row 0"):
+        PosesWriter(tmp_path / "new.h5", STAGES, ATTRS)
+    assert not (tmp_path / "new.h5").exists()
+
+
 def test_rows_out_of_frame_order_are_refused(tmp_path):
     p = _written(tmp_path)
     with h5py.File(p, "a") as f:

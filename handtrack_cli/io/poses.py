@@ -20,7 +20,7 @@ import h5py
 import numpy as np
 
 from .. import __version__
-from ..errors import FormatError
+from ..errors import FormatError, HandtrackError
 from ..pose import KEYPOINT_NAMES, POSE_NAMES
 from .hdf5 import _check_header, _check_names, _open_h5, _str
 from .session import utc_now
@@ -38,6 +38,9 @@ _ROW_DATASETS = {
     "energy": (np.float32, (3,)),
     "status": (np.uint8, ()),
 }
+
+#: Free space (bytes) on a poses.h5's disk below which its writer stops before the next row (PosesWriter).
+MIN_FREE_BYTES = 16 * 2 ** 20
 
 #: Optional per-row datasets of the landmark network's answer (written when the tracker runs it): the 21
 #: landmarks in image pixels and the presence score, NaN where the network did not run on the frame.
@@ -115,10 +118,24 @@ class PosesWriter:
         self.swarm_particles = swarm_particles
         self.landmarks = landmarks
         self.skin = skin
+        self._ensure_space(0)
         if resume and self.path.exists():
             self._open_existing(attrs, keep_rows)
         else:
             self._create(attrs)
+
+    def _ensure_space(self, row: int) -> None:
+        """Stop before row ``row`` while every row written is still readable: with less than
+        :data:`MIN_FREE_BYTES` free on the file's disk (HDF5 cut off mid-write by a full disk can lose the
+        whole file), a one-line error; the rows before it are kept and ``--resume`` continues them."""
+        try:
+            st = os.statvfs(self.path.parent)
+        except (OSError, AttributeError):  # (no statvfs: Windows)
+            return
+        free = st.f_bavail * st.f_frsize
+        if free < MIN_FREE_BYTES:
+            raise HandtrackError(f"only {free / 2 ** 20:.1f} MiB left on its disk: stopped before row {row} (the rows "
+                                 "before it are kept; free some space, then --resume)", self.path)
 
     def _create(self, attrs: dict[str, str]) -> None:
         try:
@@ -209,11 +226,16 @@ class PosesWriter:
             values["skin/uv_mean"] = row.skin_uv_mean if adapted else np.full(2, np.nan)
             values["skin/uv_second_moment"] = row.skin_uv_second_moment if adapted else np.full((2, 2), np.nan)
         values["frame_index"] = row.frame_index  # last: frame_index's length counts the complete rows
-        for name, value in values.items():
-            d = self.file[name]
-            d.resize(n + 1, axis=0)
-            d[n] = value
-        self.file.flush()
+        self._ensure_space(n)
+        try:
+            for name, value in values.items():
+                d = self.file[name]
+                d.resize(n + 1, axis=0)
+                d[n] = value
+            self.file.flush()
+        except (OSError, RuntimeError) as e:  # the disk filled faster than the check above saw
+            raise HandtrackError(f"cannot write row {n} ({e.__class__.__name__}: {' '.join(str(e).split())[:160]})",
+                                 self.path) from None
         self.last_frame = row.frame_index
         self.done.add(row.frame_index)
 
