@@ -124,3 +124,14 @@ def test_an_existing_output_of_another_kind_is_not_replaced_but_one_of_its_own_i
     assert main(["-q", "report", str(poses), "-o", str(page)]) == 0  # a report replaces a report
     beside = session / "poses-beside.h5"  # a file of its own in the session folder is fine
     assert main(["-q", "track", str(session), "-o", str(beside), "--workers", "1", "--end", "1"]) == 0
+
+
+def test_evaluating_poses_against_another_sessions_ground_truth_warns(tracked, tmp_path, capsys):
+    session, poses = tracked
+    other = tmp_path / "other"
+    assert main(["-q", "synth", str(other), "--motion", "wave", "--frames", "3", "--size", "160x120", "--seed", "5"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(poses), str(other)]) == 0
+    assert f"was tracked from the session {session}, not {other}" in capsys.readouterr().err
+    assert main(["evaluate", str(poses), str(session)]) == 0
+    assert "was tracked from" not in capsys.readouterr().err

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import click
 
 from ..analysis.evaluate import STILL_MM, Evaluation, evaluate, plot_success_curve
 from ..errors import FormatError, HandtrackError
-from ..io.poses import Poses, read_poses
+from ..io.poses import Poses, read_poses, same_session
 from ..io.session import Session
 from ..io.truth import GroundTruth, read_ground_truth
 from ._common import echo, emit_json, guard_output
+
+log = logging.getLogger("handtrack")
 
 
 def resolve_ground_truth(path: Path) -> Path:
@@ -83,6 +86,10 @@ def evaluate_command(poses_path, truth, as_json, plot_path, still_mm):
     poses = read_poses(poses_path)
     truth_path = resolve_ground_truth(truth)
     gt = read_ground_truth(truth_path)
+    tracked_from = str(poses.attrs.get("session", ""))
+    if tracked_from and Path(tracked_from).is_dir() and not same_session(tracked_from, str(truth_path.parent)):
+        log.warning("%s was tracked from the session %s, not %s: its ground truth is another recording's?",
+                    poses_path, tracked_from, truth_path.parent)
     ev = evaluate_files(poses, gt, still_mm)
     if len(poses) and ev.matched == 0:
         raise FormatError(f"none of its {ev.truth_rows} frames is among the {ev.rows} frames of {poses_path}",
