@@ -12,7 +12,7 @@ report), ``batch`` (many sessions, Dask), ``bench``; shared cores ``pose``,
 
 import os as _os
 
-__version__ = "0.10.6"
+__version__ = "0.10.7"
 
 #: Threads of numpy's BLAS (OpenBLAS, MKL, OpenMP) in every process that imports handtrack before numpy: one,
 #: unless the user's environment says otherwise. The tracker's own arrays are small (a blob's 20 000 points, a
