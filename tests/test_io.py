@@ -292,7 +292,7 @@ def test_a_writer_stops_before_a_row_the_disk_has_no_room_for_with_the_rows_befo
     w.close()
     assert "\n" not in str(e.value) and str(p) in str(e.value)
     assert list(read_poses(p).frame_index) == [0, 1]
-    with pytest.raises(HandtrackError, match="stopped before row 0"):
+    with pytest.raises(HandtrackError, match="stopped before writing"):
         PosesWriter(tmp_path / "new.h5", STAGES, ATTRS)
     assert not (tmp_path / "new.h5").exists()
 

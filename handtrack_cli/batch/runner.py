@@ -77,15 +77,14 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
                 except HandtrackError as e:
                     entry.state, entry.error = FAILED, f"{e} (remove it to track the session again)"
                 continue
-            if entry.state != DONE:  # e.g. finished by a worker after an interruption
-                try:
-                    _check_output(outdir / entry.output_name, cfg, entry.session)
-                except HandtrackError as e:  # not this session's result: it fails alone, the others go on
-                    entry.state, entry.error, entry.chunks = FAILED, str(e), []
-                    continue
-                _finish_session(outdir, entry)
-                for c in entry.chunks:
-                    c.state, c.error = DONE, ""
+            try:  # not marked done: e.g. finished by a worker after an interruption
+                _check_output(outdir / entry.output_name, cfg, entry.session)
+            except HandtrackError as e:  # not this session's result: it fails alone, the others go on
+                entry.state, entry.error, entry.chunks = FAILED, str(e), []
+                continue
+            _finish_session(outdir, entry)
+            for c in entry.chunks:
+                c.state, c.error = DONE, ""
             continue
         entry.error = entry.warning = ""
         try:

@@ -118,14 +118,14 @@ class PosesWriter:
         self.swarm_particles = swarm_particles
         self.landmarks = landmarks
         self.skin = skin
-        self._ensure_space(0)
+        self._ensure_space(None)
         if resume and self.path.exists():
             self._open_existing(attrs, keep_rows)
         else:
             self._create(attrs)
 
-    def _ensure_space(self, row: int) -> None:
-        """Stop before row ``row`` while every row written is still readable: with less than
+    def _ensure_space(self, row: int | None) -> None:
+        """Stop before row ``row`` (None: before opening the file) while every row written is still readable: with less than
         :data:`MIN_FREE_BYTES` free on the file's disk (HDF5 cut off mid-write by a full disk can lose the
         whole file), a one-line error; the rows before it are kept and ``--resume`` continues them."""
         try:
@@ -134,8 +134,9 @@ class PosesWriter:
             return
         free = st.f_bavail * st.f_frsize
         if free < MIN_FREE_BYTES:
-            raise HandtrackError(f"only {free / 2 ** 20:.1f} MiB left on its disk: stopped before row {row} (the rows "
-                                 "before it are kept; free some space, then --resume)", self.path)
+            where = "before writing" if row is None else f"before row {row}"
+            raise HandtrackError(f"only {free / 2 ** 20:.1f} MiB left on its disk: stopped {where} (the rows written "
+                                 "are kept; free some space, then --resume)", self.path)
 
     def _create(self, attrs: dict[str, str]) -> None:
         try:
