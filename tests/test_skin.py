@@ -183,6 +183,17 @@ def test_a_model_whose_mean_is_not_8_bit_uv_is_refused_by_the_reader_and_the_che
     assert any(message in line for line in check_skin(p))
 
 
+def test_a_model_without_its_thresholds_is_refused_as_check_refuses_it(tmp_path):
+    from handtrack_cli.io.check import check_skin
+    d = SkinModel.load().to_dict()
+    del d["weak_probability"]
+    p = tmp_path / "partial.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(FormatError, match="missing key 'weak_probability'"):
+        SkinModel.load(p)
+    assert any("missing key 'weak_probability'" in line for line in check_skin(p))
+
+
 _json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
                      lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=8), c, max_size=4),
                      max_leaves=12)

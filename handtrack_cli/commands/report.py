@@ -120,8 +120,12 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
                         session_path=None if session_path is None else str(session_path),
                         intrinsics=None if opened is None else opened.intrinsics)
     tmp = output.with_name(output.name + ".tmp")
-    tmp.write_text(page, encoding="utf-8")
-    tmp.replace(output)
+    try:
+        tmp.write_text(page, encoding="utf-8")
+        tmp.replace(output)
+    except OSError as e:  # a full disk: no half page left behind, the report there before (if any) kept
+        tmp.unlink(missing_ok=True)
+        raise HandtrackError(f"cannot write the report ({e.strerror or e})", output) from None
     echo(f"wrote {output} ({len(page) / 1e3:.0f} kB; ground truth: {truth_path or 'none'})")
     if screenshot is not None:
         from ..analysis.browser import screenshot as take_screenshot

@@ -261,8 +261,8 @@ class SkinModel:
         check_format_header(d, FORMAT, VERSION, source, FormatError)
         if d.get("color_space") != "uv":
             raise FormatError(f"color_space must be 'uv', got {d.get('color_space')!r}", source)
-        for key in ("mean", "covariance"):
-            if key not in d:
+        for key in ("mean", "covariance", "strong_probability", "weak_probability"):
+            if key not in d:  # (as check says: the thresholds are part of the model, not defaults)
                 raise FormatError(f"missing key {key!r}", source)
         try:
             mean = np.array(d["mean"], dtype=np.float64)
@@ -270,8 +270,8 @@ class SkinModel:
         except (TypeError, ValueError):
             raise FormatError("mean and covariance must be numbers", source) from None
         probs = {}
-        for key, default in (("strong_probability", 0.40), ("weak_probability", 0.65)):
-            p = d.get(key, default)
+        for key in ("strong_probability", "weak_probability"):
+            p = d[key]
             if isinstance(p, bool) or not isinstance(p, (int, float)):
                 raise FormatError(f"{key} must be a number, got {p!r}", source)
             probs[key] = float(p)
