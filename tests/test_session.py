@@ -224,3 +224,9 @@ def test_garbage_frames_are_bad_frames(tmp_path_factory, data):
     frames = list(Session(path).frames())
     assert not isinstance(frames[0], BadFrame)
     assert isinstance(frames[1], BadFrame) and frames[1].index == 1 and "000001.png" in str(frames[1])
+
+
+def test_info_says_when_the_ground_truth_cannot_be_read(small_session, capsys):
+    (small_session / "ground_truth.h5").write_bytes(b"not hdf5")
+    code, out, _ = run(["info", str(small_session)], capsys)
+    assert code == 0 and "ground truth yes, but unreadable: not a readable HDF5 file" in out

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import click
 
+from ..errors import HandtrackError
 from ..io.session import Session, session_stats
+from ..io.truth import read_ground_truth
 from ._common import emit_json, progress
 
 
@@ -39,12 +41,22 @@ def info_command(session, as_json):
     click.echo(f"depth        min {fmt(stats.depth_min_mm, ' mm')}, median {fmt(stats.depth_median_mm, ' mm')}, "
                f"max {fmt(stats.depth_max_mm, ' mm')}, "
                f"missing {'n/a' if stats.missing_percent is None else f'{stats.missing_percent:.1f}%'}")
-    click.echo(f"ground truth {'yes' if s.ground_truth_path.exists() else 'no'}")
+    click.echo(f"ground truth {_truth_state(s.ground_truth_path)}")
     for bad in stats.bad_frames:
         click.echo(f"bad frame    {bad['index']:6d}  {bad['file']}: {bad['reason']}")
     for stream, count in s.beyond.items():
         if count:
             click.echo(f"ignored      {count} file(s) in {stream}/ beyond frame_count {len(s)} (not part of the session)")
+
+
+def _truth_state(path: Path) -> str:
+    """'no', 'yes (N frames)' or 'yes, but unreadable: ...' for a session's ground_truth.h5."""
+    if not path.exists():
+        return "no"
+    try:
+        return f"yes ({len(read_ground_truth(path).frame_index)} frames)"
+    except HandtrackError as e:
+        return f"yes, but unreadable: {e.message}"
 
 
 COMMANDS = [info_command]
