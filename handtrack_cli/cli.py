@@ -88,7 +88,7 @@ def _main(args: list[str], verbose: bool) -> int:
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.UsageError as e:  # one line, as every other error (click's own takes four)
-        where = e.ctx.command_path if e.ctx is not None else "handtrack"
+        where = e.ctx.command_path if e.ctx is not None else _command_path(args)
         click.echo(f"{where}: error: {e.format_message()} (see {where} --help)", err=True)
         return e.exit_code
     except click.ClickException as e:
@@ -117,6 +117,21 @@ def _main(args: list[str], verbose: bool) -> int:
             return 130
         return _internal_error(e, verbose)
     return 0
+
+
+def _command_path(args: list[str]) -> str:
+    """'handtrack SUBCOMMAND ...' of ``args`` as far as they name commands (click raises some usage errors, an
+    option without its value, before it has a context to say whose)."""
+    path, group = ["handtrack"], cli
+    for a in args:
+        sub = group.commands.get(a) if isinstance(group, click.Group) else None
+        if sub is None:
+            if a.startswith("-"):
+                continue
+            break
+        path.append(a)
+        group = sub
+    return " ".join(path)
 
 
 def _internal_error(e: Exception, verbose: bool) -> int:

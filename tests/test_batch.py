@@ -187,6 +187,8 @@ def test_a_result_damaged_after_the_batch_is_not_taken_for_done(work, reference,
     states = {s.name: (s.state, s.error) for s in load_manifest(out).sessions}
     assert states["fist"][0] == "failed" and "fist.h5" in states["fist"][1] and "remove it" in states["fist"][1]
     assert states["wave"][0] == "done" and len(damaged.read_bytes()) == 5000
+    assert main(["batch", *map(str, args)]) != 0  # and again: still failed, still saying how to mend it
+    assert "remove it" in {s.name: s.error for s in load_manifest(out).sessions}["fist"]
 
 
 def test_a_corrupt_session_is_reported_and_the_others_finish(work, reference, cluster, capsys):

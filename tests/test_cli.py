@@ -135,3 +135,40 @@ def test_evaluating_poses_against_another_sessions_ground_truth_warns(tracked, t
     assert f"was tracked from the session {session}, not {other}" in capsys.readouterr().err
     assert main(["evaluate", str(poses), str(session)]) == 0
     assert "was tracked from" not in capsys.readouterr().err
+
+
+def test_the_reports_screenshot_may_not_overwrite_the_session_it_found(tracked, tmp_path, capsys):
+    """--screenshot is guarded like -o, against the session the poses file names too."""
+    session, poses = tracked
+    frame = session / "rgb" / "000000.png"
+    before = frame.read_bytes()
+    capsys.readouterr()
+    assert main(["report", str(poses), "-o", str(tmp_path / "r.html"), "--screenshot", str(frame)]) == 2
+    assert "would overwrite an input" in capsys.readouterr().err and frame.read_bytes() == before
+
+
+def test_an_empty_existing_output_may_be_written(tracked, tmp_path):
+    """An empty file at the output path (mktemp's) is not another kind of file."""
+    _, poses = tracked
+    page = tmp_path / "empty.html"
+    page.touch()
+    assert main(["-q", "report", str(poses), "-o", str(page)]) == 0 and page.read_bytes().startswith(b"<!DOCTYPE")
+
+
+def test_poses_tracked_from_a_relative_path_are_not_warned_about_from_elsewhere(tracked, tmp_path, capsys,
+                                                                               monkeypatch):
+    """The session attribute as track was given it ('.') is found relative to the poses file, as report does."""
+    session, _ = tracked
+    monkeypatch.chdir(session)
+    assert main(["-q", "track", ".", "-o", "here.h5", "--workers", "1", "--end", "2"]) == 0
+    monkeypatch.chdir(session.parent)
+    capsys.readouterr()
+    assert main(["evaluate", str(session / "here.h5"), str(session)]) == 0
+    assert "was tracked from" not in capsys.readouterr().err
+    (session / "here.h5").unlink()
+
+
+def test_an_option_without_its_value_names_its_command(capsys):
+    assert main(["track", "somewhere", "-o"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("handtrack track: error: Option '-o' requires an argument") and "\n" not in err

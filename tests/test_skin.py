@@ -459,3 +459,16 @@ def test_uci_round_trip_on_the_shared_file(tmp_path):
     assert cv2.imread(str(plot)).shape[2] == 3
     # the held-out rows were not trained on: train + held-out pixels = all rows
     assert SkinModel.load(held).datasets[0]["pixels"] + ev["pixels"] == 245_057
+
+
+def test_train_skins_plot_may_be_written_again_in_any_format_but_never_over_a_training_image(tmp_path, capsys):
+    root = make_layout(tmp_path / "pairs", "pairs")
+    base = ["-q", "train-skin", f"pairs:{root}/img,{root}/lab", "--skin-value", "1", "--workers", "1",
+            "-o", str(tmp_path / "s.json")]
+    for _ in range(2):  # a re-run replaces its own model and its own (SVG) plot
+        assert main([*base, "--plot", str(tmp_path / "h.svg")]) == 0
+    image = sorted((root / "img").iterdir())[0]
+    before = image.read_bytes()
+    capsys.readouterr()
+    assert main([*base, "--plot", str(image)]) == 2
+    assert "would overwrite an input" in capsys.readouterr().err and image.read_bytes() == before

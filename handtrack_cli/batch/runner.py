@@ -73,9 +73,9 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
         if (outdir / entry.output_name).exists():  # whole by construction (renamed when finished)
             if entry.state == DONE:  # read again: a file damaged since (a copy cut short) must not pass as done
                 try:
-                    read_poses(outdir / entry.output_name)
+                    _read_result(outdir / entry.output_name)
                 except HandtrackError as e:
-                    entry.state, entry.error = FAILED, f"{e} (remove it to track the session again)"
+                    entry.state, entry.error = FAILED, str(e)
                 continue
             try:  # not marked done: e.g. finished by a worker after an interruption
                 _check_output(outdir / entry.output_name, cfg, entry.session)
@@ -106,8 +106,16 @@ def plan_batch(sources: list[str], outdir: str | Path, cfg: Config, chunk_frames
     return m, entries
 
 
+def _read_result(path: Path):
+    """A session's result in the output folder, read; one that cannot be read says how to track it again."""
+    try:
+        return read_poses(path)
+    except HandtrackError as e:
+        raise HandtrackError(f"{e.message} (remove it to track the session again)", e.path) from None
+
+
 def _check_output(path: Path, cfg: Config, session: str) -> None:
-    why = foreign_output(read_poses(path), cfg, session)
+    why = foreign_output(_read_result(path), cfg, session)
     if why:
         raise HandtrackError(f"already exists, {why}; use another output folder", path)
 

@@ -128,24 +128,26 @@ _SESSION_DATA = ("session.json", "rgb", "depth", "ground_truth.h5", "mask", "syn
 
 def guard_output(output: Path, kind: str | None, *inputs: Path | None) -> None:
     """Refuse, in one line, an output path that would destroy what the command reads or another file: ``output``
-    one of ``inputs`` (files or session folders), the session folder itself or its data (session.json, rgb/,
-    depth/, ground_truth.h5, ...: a poses.h5 or a report beside them is fine), or (``kind``, a key of
-    :data:`_OUTPUT_KINDS`) an existing file that is not of that kind. A folder output has ``kind`` None."""
+    one of ``inputs`` (files or folders), a session folder itself or its data (session.json, rgb/, depth/,
+    ground_truth.h5, ...: a poses.h5 or a report beside them is fine), anything inside another input folder
+    (training images), or (``kind``, a key of :data:`_OUTPUT_KINDS`) an existing file that is not of that kind
+    and not empty. A folder output has ``kind`` None."""
     from ..errors import HandtrackError
 
-    target = Path(output).resolve()
-    for source in inputs:
-        if source is None:
-            continue
-        source = Path(source).resolve()
-        protected = [source]
-        if source.is_dir() and (source / "session.json").exists():
-            protected += [source / name for name in _SESSION_DATA]
-        for p in protected:
-            if target == p or target.is_relative_to(p) and p.is_dir() and p != source:
-                raise HandtrackError(f"would overwrite {'an input of this command' if p == source else p.name} "
-                                     f"({p}); choose another output", output)
-    if kind is not None and target.is_file():
+    try:
+        target = Path(output).resolve()
+        sources = [Path(source).resolve() for source in inputs if source is not None]
+    except (OSError, RuntimeError) as e:  # a symlink loop
+        raise HandtrackError(f"cannot resolve the path ({e})", output) from None
+    for source in sources:
+        session = source.is_dir() and (source / "session.json").exists()
+        # a session's data (a poses.h5 or a report beside it is fine); all of any other input folder
+        protected = [source / name for name in _SESSION_DATA] if session else []
+        if target == source or (source.is_dir() and not session and target.is_relative_to(source)) or any(
+                target == p or (p.is_dir() and target.is_relative_to(p)) for p in protected):
+            raise HandtrackError(f"would overwrite an input of this command ({source}); choose another output",
+                                 output)
+    if kind is not None and target.is_file() and target.stat().st_size:  # (an empty file, e.g. mktemp's, may go)
         with open(target, "rb") as f:
             head = f.read(512)
         described, looks_like = _OUTPUT_KINDS[kind]

@@ -9,7 +9,7 @@ import click
 
 from ..analysis.evaluate import STILL_MM, Evaluation, evaluate, plot_success_curve
 from ..errors import FormatError, HandtrackError
-from ..io.poses import Poses, read_poses, same_session
+from ..io.poses import Poses, read_poses, recorded_session, same_session
 from ..io.session import Session
 from ..io.truth import GroundTruth, read_ground_truth
 from ._common import echo, emit_json, guard_output
@@ -86,8 +86,10 @@ def evaluate_command(poses_path, truth, as_json, plot_path, still_mm):
     poses = read_poses(poses_path)
     truth_path = resolve_ground_truth(truth)
     gt = read_ground_truth(truth_path)
-    tracked_from = str(poses.attrs.get("session", ""))
-    if tracked_from and Path(tracked_from).is_dir() and not same_session(tracked_from, str(truth_path.parent)):
+    tracked_from = recorded_session(poses.attrs, poses_path)
+    truth_session = truth_path.parent if (truth_path.parent / "session.json").is_file() else None  # (or a file alone)
+    if tracked_from is not None and truth_session is not None and not same_session(str(tracked_from),
+                                                                                   str(truth_session)):
         log.warning("%s was tracked from the session %s, not %s: its ground truth is another recording's?",
                     poses_path, tracked_from, truth_path.parent)
     ev = evaluate_files(poses, gt, still_mm)

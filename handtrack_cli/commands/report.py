@@ -9,7 +9,7 @@ import click
 
 from ..analysis.report import FILMSTRIP_FRAMES, WORST_FRAMES, FramePictures, build_report, frame_pictures
 from ..errors import HandtrackError, RenderError, SessionError
-from ..io.poses import Poses, read_poses
+from ..io.poses import Poses, read_poses, recorded_session
 from ..io.session import Session
 from ..io.truth import read_ground_truth
 from ._common import echo, guard_output
@@ -25,15 +25,7 @@ def find_session(poses: Poses, poses_path: Path, session: Path | None) -> Path |
     poses file's folder; a recorded session that no longer exists is not an
     error (the report is drawn without pictures and errors).
     """
-    if session is not None:
-        return session
-    recorded = str(poses.attrs.get("session", "") or "")
-    if not recorded:
-        return None
-    for base in (Path(recorded), poses_path.parent / recorded):
-        if (base / "session.json").is_file() or (base / "ground_truth.h5").is_file():
-            return base
-    return None
+    return session if session is not None else recorded_session(poses.attrs, poses_path)
 
 
 def find_ground_truth(poses: Poses, poses_path: Path, session: Path | None) -> Path | None:
@@ -103,9 +95,11 @@ def report_command(poses_path, session, output, filmstrip, worst, backend, scree
         raise HandtrackError("no such directory for the report", output.parent)
     if screenshot is not None and not screenshot.parent.is_dir():
         raise HandtrackError("no such directory for the screenshot", screenshot.parent)
-    guard_output(output, "html", poses_path, session)
     poses = read_poses(poses_path)
     session_path = find_session(poses, poses_path, session)
+    guard_output(output, "html", poses_path, session_path)
+    if screenshot is not None:
+        guard_output(screenshot, "png", poses_path, session_path, output)
     truth_path = find_ground_truth(poses, poses_path, session)
     evaluation = truth = None
     if truth_path is not None:

@@ -112,7 +112,7 @@ def segment_command(session, output, skin_path, start, end, isolation, config_pa
     cfg = build_config(config_path, {"skin.model": str(skin_path) if skin_path else None,
                                      "segment.isolation": isolation})
     s = Session(session)
-    guard_output(output, None, s.path, skin_path)
+    guard_output(output, None, s.path, skin_path, config_path)
     if cfg.segment.isolation == "skin":
         s.require_colour("segment.isolation = 'skin' (skin classes)")
     frames = select_frames(len(s), start, end, path=s.path)

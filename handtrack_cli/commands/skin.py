@@ -122,11 +122,13 @@ def train_skin_command(datasets, output, holdout, tests, seed, plot, strong_prob
         raise HandtrackError(f"--holdout must be in [0, 1), got {holdout}")
     if not output.parent.is_dir():
         raise HandtrackError("output folder does not exist", output.parent)
-    guard_output(output, "skin model")
-    if plot is not None:
-        guard_output(plot, "png")
     train_sets = [open_dataset(d, skin_value, invert_masks) for d in datasets]
     test_sets = [open_dataset(d, skin_value, invert_masks) for d in tests]
+    inputs = [config_path, *(d.path for d in train_sets + test_sets),
+              *{p.parent for d in train_sets + test_sets for pair in d.pairs for p in pair if p is not None}]
+    guard_output(output, "skin model", *inputs)
+    if plot is not None:  # (matplotlib writes the format of the suffix: only a .png is checked as one)
+        guard_output(plot, "png" if plot.suffix.lower() == ".png" else None, output, *inputs)
     for d in [] if as_json else train_sets + test_sets:  # (--json: stdout holds the model alone)
         echo(f"data set     {d.name}:{d.path}  ({d.size} {'rows' if d.is_uci else 'images'}"
              f"{', ' + d.rule.describe() if d.rule else ''})")

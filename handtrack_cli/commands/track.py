@@ -66,7 +66,7 @@ def track_command(session, output, start, end, step, particles, generations, bud
 
     if not path.parent.is_dir():
         raise HandtrackError("no such directory for poses.h5", path.parent)
-    guard_output(path, None, s.path, skin_path)
+    guard_output(path, None, s.path, skin_path, config_path)
     if path.exists() and not (resume or overwrite or to_stdout):
         raise HandtrackError("already exists; --resume continues it, --overwrite replaces it", path)
     keep = state = learned = None

@@ -91,6 +91,19 @@ def same_session(written: str, given: str) -> bool:
         return False
 
 
+def recorded_session(attrs: dict, poses_path: Path) -> Path | None:
+    """The session a poses.h5 (its attributes ``attrs``, at ``poses_path``) was tracked from, when it still
+    exists: its ``session`` attribute as given (from here) or relative to the file's folder, whichever holds a
+    ``session.json`` or ``ground_truth.h5``; None otherwise (the attribute is the path as ``track`` was given it)."""
+    recorded = str(attrs.get("session", "") or "")
+    if not recorded:
+        return None
+    for base in (Path(recorded), Path(poses_path).parent / recorded):
+        if (base / "session.json").is_file() or (base / "ground_truth.h5").is_file():
+            return base
+    return None
+
+
 class PosesWriter:
     """Append-only writer of ``poses.h5`` with one flush per row.
 
