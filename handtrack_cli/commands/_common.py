@@ -10,6 +10,7 @@ import click
 from tqdm import tqdm
 
 from ..config import BUDGETS, Config, ConfigError, load_config
+from ..errors import HandtrackError
 
 
 def state() -> "object":
@@ -132,8 +133,6 @@ def guard_output(output: Path, kind: str | None, *inputs: Path | None) -> None:
     ground_truth.h5, ...: a poses.h5 or a report beside them is fine), anything inside another input folder
     (training images), or (``kind``, a key of :data:`_OUTPUT_KINDS`) an existing file that is not of that kind
     and not empty. A folder output has ``kind`` None."""
-    from ..errors import HandtrackError
-
     try:
         target = Path(output).resolve()
         sources = [Path(source).resolve() for source in inputs if source is not None]

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import HandtrackError, check_format_header, read_user_file
 from ..pose import KEYPOINT_NAMES, N_KEYPOINTS, N_POSE, POSE_NAMES
-from .hdf5 import _open_h5, _str
+from .hdf5 import _first_line, _open_h5, _str, first_out_of_order
 from .poses import (
     _LANDMARK_DATASETS,
     _ROW_DATASETS,
@@ -107,7 +107,7 @@ _UNREADABLE = (OSError, RuntimeError, KeyError, ValueError)
 
 
 def _unreadable(path: Path, e: Exception) -> str:
-    return f"{path}: unreadable HDF5 data ({e.__class__.__name__}: {str(e).split(';')[0]})"
+    return f"{path}: unreadable HDF5 data ({e.__class__.__name__}: {_first_line(e)})"
 
 
 def _gate(problems: list[str], read: Callable[[], object], path: Path) -> list[str]:
@@ -445,8 +445,8 @@ def _poses_rules(f: h5py.File, path: Path, problems: list[str]) -> None:
         if key in f.attrs and not isinstance(_attr(f.attrs[key]), str):
             problems.append(f"{path}: attribute {key} must be a string")
     if idx is not None and n:
-        if np.any(np.diff(idx) <= 0):
-            first = int(np.flatnonzero(np.diff(idx) <= 0)[0]) + 1
+        first = first_out_of_order(idx)
+        if first is not None:
             problems.append(f"{path}: frame_index is not strictly increasing (row {first}: "
                             f"{int(idx[first - 1])} then {int(idx[first])})")
         if "status" in usable:

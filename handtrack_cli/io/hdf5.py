@@ -40,6 +40,13 @@ def _first_line(e: BaseException) -> str:
     return " ".join(str(e).strip("'\"").split(";")[0].split())
 
 
+def first_out_of_order(frame_index: np.ndarray) -> int | None:
+    """The first row of ``frame_index`` (N,) that does not come after the row before it (a frame twice, or
+    out of order), or None when it increases strictly."""
+    steps = np.diff(np.asarray(frame_index))
+    return int(np.flatnonzero(steps <= 0)[0]) + 1 if (steps <= 0).any() else None
+
+
 def _check_names(f: h5py.File, path: Path, key: str, want: tuple[str, ...]) -> None:
     if key in f.attrs and [_str(v) for v in f.attrs[key]] != list(want):
         raise FormatError(f"attribute {key} differs from the contract's order", path)

@@ -22,7 +22,7 @@ import numpy as np
 from .. import __version__
 from ..errors import FormatError, HandtrackError
 from ..pose import KEYPOINT_NAMES, POSE_NAMES
-from .hdf5 import _check_header, _check_names, _open_h5, _str
+from .hdf5 import _check_header, _check_names, _open_h5, _str, first_out_of_order
 from .session import utc_now
 
 STATUS_TRACKED, STATUS_NO_HAND, STATUS_REINITIALISED, STATUS_BAD_FRAME = 0, 1, 2, 3
@@ -38,6 +38,10 @@ _ROW_DATASETS = {
     "energy": (np.float32, (3,)),
     "status": (np.uint8, ()),
 }
+
+#: Integer row datasets whose values have a meaning: (lowest, highest), what they mean (read_poses refuses others).
+_VALUE_RANGES = {"status": ((STATUS_TRACKED, STATUS_BAD_FRAME),
+                            ", ".join(f"{code} {name}" for code, name in STATUS_NAMES.items()))}
 
 #: Free space (bytes) on a poses.h5's disk below which its writer stops before the next row (PosesWriter).
 MIN_FREE_BYTES = 16 * 2 ** 20
@@ -349,10 +353,11 @@ def _read_rows(f: h5py.File, name: str, dtype, tail: tuple[int, ...], n: int, pa
     if d.shape[0] not in (n, n + 1):
         raise FormatError(f"dataset {name} has {d.shape[0]} rows, frame_index {n}", path)
     rows = d[:n]
-    if name == "status" and (rows.dtype.kind not in "ui" or ((rows < 0) | (rows > STATUS_BAD_FRAME)).any()):
-        # (a wider integer type is read, but 256 must not become 0 'tracked' in the cast)
-        raise FormatError(f"dataset status holds {'values outside 0-3' if rows.dtype.kind in 'ui' else rows.dtype}, "
-                          "want 0 tracked, 1 no hand, 2 re-initialised, 3 bad frame", path)
+    if name in _VALUE_RANGES:  # checked before the cast: a uint16 status of 256 must not become 0, 'tracked'
+        (low, high), meaning = _VALUE_RANGES[name]
+        if rows.dtype.kind not in "ui" or ((rows < low) | (rows > high)).any():
+            held = f"values outside {low}-{high}" if rows.dtype.kind in "ui" else rows.dtype
+            raise FormatError(f"dataset {name} holds {held}, want {meaning}", path)
     return rows.astype(dtype)
 
 
@@ -367,9 +372,8 @@ def read_poses(path: str | Path) -> Poses:
         n = f["frame_index"].shape[0]  # complete rows; a killed writer may have left one more elsewhere
         for name, (dtype, tail) in _ROW_DATASETS.items():
             data[name] = _read_rows(f, name, dtype, tail, n, path)
-        steps = np.diff(data["frame_index"])
-        if (steps <= 0).any():  # each frame's row once, in order (what evaluate and --resume rely on)
-            at = int(np.flatnonzero(steps <= 0)[0]) + 1
+        at = first_out_of_order(data["frame_index"])
+        if at is not None:  # each frame's row once, in order (what evaluate and --resume rely on)
             raise FormatError(f"frame_index must increase strictly (row {at}: {int(data['frame_index'][at])} "
                               f"after {int(data['frame_index'][at - 1])})", path)
         timing = {}

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import FormatError
 from ..pose import KEYPOINT_NAMES
-from .hdf5 import _check_header, _check_names, _open_h5, _str
+from .hdf5 import _check_header, _check_names, _open_h5, _str, first_out_of_order
 
 TRUTH_FORMAT = "handtrack-ground-truth"
 
@@ -52,8 +52,8 @@ def truth_problem(frame_index: np.ndarray, keypoints: np.ndarray) -> str | None:
     increasing (a frame twice is ambiguous), or a finite keypoint of ``keypoints`` (N, 21, 3) not in front
     of the camera within :data:`MAX_TRUTH_Z_M` (millimetres written as metres put the hand hundreds of
     metres away)."""
-    if len(frame_index) > 1 and not (np.diff(frame_index) > 0).all():
-        at = int(np.flatnonzero(np.diff(frame_index) <= 0)[0]) + 1
+    at = first_out_of_order(frame_index)
+    if at is not None:
         return f"frame_index must be strictly increasing (row {at}: {int(frame_index[at])} after {int(frame_index[at - 1])})"
     z = keypoints[..., 2][np.isfinite(keypoints).all(axis=-1)]
     if len(z) and not ((z > 0) & (z <= MAX_TRUTH_Z_M)).all():
